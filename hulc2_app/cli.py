@@ -1,0 +1,166 @@
+"""`hulc2-app` sub-commands. Every command runs headless; `serve` (the default) will start the UI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+# Offscreen rendering through EGL (Mesa on a CPU) unless the user chose another backend.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+class UsageError(Exception):
+    """Bad command-line input; printed without a traceback."""
+
+
+def _tasks(args: argparse.Namespace) -> dict:
+    from hulc2_app.tasks.catalog import CATALOG
+
+    return {"tasks": [t.to_dict() for t in CATALOG], "count": len(CATALOG)}
+
+
+def _select_tasks(spec: str | None):
+    from hulc2_app.tasks.catalog import CATALOG, get_task
+
+    if not spec:
+        return CATALOG
+    try:
+        return tuple(get_task(name.strip()) for name in spec.split(",") if name.strip())
+    except KeyError as exc:
+        raise UsageError(exc.args[0]) from None
+
+
+def _env(render: bool):
+    from hulc2_app.config import SimConfig
+    from hulc2_app.sim.env import PlayTableEnv
+
+    return PlayTableEnv(SimConfig(render=render))
+
+
+def _expert(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    from hulc2_app.tasks.expert import evaluate_expert
+
+    if args.trials < 1:
+        raise UsageError("--trials must be at least 1")
+    tasks = _select_tasks(args.tasks)
+    env = _env(render=False)
+    with tqdm(total=len(tasks) * args.trials, desc="expert", unit="run", file=sys.stderr, disable=args.quiet) as bar:
+        results = evaluate_expert(env, args.trials, args.seed, tasks, progress=lambda _: bar.update())
+    per_task = {
+        name: {"success": sum(r.success for r in runs), "trials": len(runs),
+               "rate": sum(r.success for r in runs) / len(runs),
+               "errors": sorted({r.error for r in runs if r.error})}
+        for name, runs in results.items()
+    }
+    total = sum(v["success"] for v in per_task.values())
+    trials = sum(v["trials"] for v in per_task.values())
+    return {"seed": args.seed, "trials_per_task": args.trials, "tasks": per_task,
+            "overall_rate": total / trials, "successes": total, "runs": trials}
+
+
+def _chains(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    from hulc2_app.tasks.chains import run_chains, sample_chains, success_rates
+
+    if args.count < 1:
+        raise UsageError("--count must be at least 1")
+    chains = sample_chains(args.count, args.seed)
+    out: dict = {"seed": args.seed, "count": len(chains), "chains": [c.tasks for c in chains]}
+    if args.run:
+        env = _env(render=False)
+        with tqdm(total=len(chains), desc="chains", unit="chain", file=sys.stderr, disable=args.quiet) as bar:
+            results = run_chains(env, chains, progress=lambda _: bar.update())
+        rates, avg = success_rates(results)
+        out.update(success_rate={str(k + 1): r for k, r in enumerate(rates)}, average_length=avg,
+                   completed=[r.completed for r in results])
+    return out
+
+
+def _play(args: argparse.Namespace) -> dict:
+    from hulc2_app.tasks.play import scripted_play
+
+    if args.steps < 1:
+        raise UsageError("--steps must be at least 1")
+    env = _env(render=not args.no_render)
+    report = scripted_play(env, args.steps, args.seed)
+    out = report.to_dict(env.config.control_hz)
+    if not args.events:
+        out.pop("events")
+    out["rendering"] = not args.no_render
+    return out
+
+
+def _serve(args: argparse.Namespace) -> dict | None:
+    print("The browser app arrives with the UI issue. Headless commands available now:", file=sys.stderr)
+    print(_parser().format_help(), file=sys.stderr)
+    return None
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hulc2-app", description=__doc__)
+    sub = parser.add_subparsers(dest="command")
+
+    def add(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+        return p
+
+    add("serve", "start the browser app (default)")
+    add("tasks", "list the task catalog with its language templates")
+    p = add("expert", "run each task's scripted expert from seeded valid start states")
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tasks", help="comma-separated task names (default: all)")
+    p = add("chains", "sample CALVIN-style 5-task chains; --run executes them with the scripted expert")
+    p.add_argument("--count", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run", action="store_true")
+    p = add("play", "scripted reset-free play, headless")
+    p.add_argument("--steps", type=int, default=9000, help="15 Hz control steps (9000 = 10 minutes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-render", action="store_true", help="skip the camera images (physics only)")
+    p.add_argument("--events", action="store_true", help="include every task event in the output")
+    return parser
+
+
+_COMMANDS = {"serve": _serve, "tasks": _tasks, "expert": _expert, "chains": _chains, "play": _play}
+
+
+def _print_human(result: dict) -> None:
+    for key, value in result.items():
+        if isinstance(value, (list, dict)) and len(json.dumps(value)) > 200:
+            value = f"<{len(value)} entries; use --json>"
+        print(f"{key}: {value}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    command = args.command or "serve"
+    if args.command is None:
+        args = _parser().parse_args(["serve", *(argv or [])])
+    try:
+        result = _COMMANDS[command](args)
+    except UsageError as exc:
+        print(f"hulc2-app {command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hulc2-app {command}: interrupted", file=sys.stderr)
+        return 130
+    if result is None:
+        return 0
+    if args.json:
+        print(json.dumps(result, indent=2, default=float))
+    else:
+        _print_human(result)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

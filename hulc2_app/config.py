@@ -1,0 +1,80 @@
+"""Typed configuration: every default of the simulation, controller, tasks and oracle lives here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """An offscreen camera: which MJCF camera, and the image size rendered from it."""
+
+    name: str
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """mink differential IK: task weights and joint speed limits (Franka datasheet, rad/s)."""
+
+    position_cost: float = 1.0
+    orientation_cost: float = 0.5
+    posture_cost: float = 1e-3
+    lm_damping: float = 1e-4
+    solver: str = "daqp"
+    max_joint_velocity: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The play table environment (CALVIN conventions, rescaled to 15 Hz control)."""
+
+    control_hz: float = 15.0
+    static_camera: CameraConfig = CameraConfig("static", 200, 200)
+    gripper_camera: CameraConfig = CameraConfig("panda/gripper", 84, 84)
+    render: bool = True
+    # Relative actions: metres and radians per step for an action component of 1.
+    rel_position_scale: float = 0.04
+    rel_rotation_scale: float = 0.1
+    # The TCP target is clipped to this box (metres, world frame).
+    workspace_low: tuple[float, float, float] = (0.15, -0.45, 0.005)
+    workspace_high: tuple[float, float, float] = (0.80, 0.45, 0.55)
+    gripper_open_width: float = 0.04  # per finger, metres
+    ik: IKConfig = field(default_factory=IKConfig)
+
+    @property
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(self.workspace_low), np.array(self.workspace_high)
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """Success thresholds of the oracle, after CALVIN's (start-of-subtask state vs now)."""
+
+    drawer_delta: float = 0.12  # m of drawer travel for open/close
+    slider_delta: float = 0.15  # m of door travel for left/right
+    drawer_open_above: float = 0.11  # symbolic: drawer counts as open beyond this
+    slider_left_above: float = 0.14  # symbolic: door counts as left beyond this
+    lift_height: float = 0.05  # m a lifted block must rise
+    lift_height_slider: float = 0.03
+    rotate_yaw_deg: float = 60.0
+    rotate_tilt_deg: float = 30.0
+    rotate_max_displacement: float = 0.1
+    push_displacement: float = 0.1  # m along y (left/right as the robot sees it)
+    resting_speed: float = 0.05  # m/s below which a block counts as resting
+    lost_below_z: float = -0.05  # a block lower than this fell off the table
+
+
+@dataclass(frozen=True)
+class PlayConfig:
+    """Scripted play: how tasks are chained, and how much noise and idling goes in."""
+
+    waypoint_noise: float = 0.004  # m, std of the offset added to each waypoint
+    idle_probability: float = 0.3  # chance of an idle wander between two tasks
+    max_task_steps: int = 240  # a skill that has not finished by then is abandoned
+
+
+ORACLE = OracleConfig()

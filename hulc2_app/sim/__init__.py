@@ -1,0 +1,1 @@
+"""Simulation: the MuJoCo play table, its robot controller and cameras."""

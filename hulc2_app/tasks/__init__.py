@@ -1,0 +1,1 @@
+"""Tasks: the catalog, symbolic state, oracle, scripted skills, play and chains."""

@@ -1,0 +1,51 @@
+"""Seeded valid start states for a task: a layout whose symbolic state satisfies its preconditions."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hulc2_app.sim import layout
+from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.symbolic import satisfied, symbolic_from_layout
+
+
+class StartStateError(RuntimeError):
+    """No valid start state was found for the task."""
+
+
+def _pins(task: Task, rng: np.random.Generator) -> dict:
+    """Sampler constraints that make the task's preconditions likely (they are then checked)."""
+    pins: dict = {}
+    placements: dict[str, str] = {}
+    for req in task.requires:
+        key, *args = req
+        if key == "drawer_open":
+            pins["drawer_open"] = args[0]
+        elif key == "slider_left":
+            pins["slider_left"] = args[0]
+        elif key == "light":
+            pins["lights"] = {c: bool(rng.random() < 0.5) for c in layout.LIGHTS} | {args[0]: args[1]}
+        elif key == "at":
+            placements[args[0]] = args[1]
+        elif key == "holding":
+            pins["held"] = str(rng.choice(layout.BLOCKS))
+        elif key == "stacked":
+            top, bottom = rng.choice(layout.BLOCKS, size=2, replace=False)
+            pins["stack"] = (str(top), str(bottom))
+        elif key == "stack_base":
+            base = str(rng.choice([b for b in layout.BLOCKS if b != pins.get("held")]))
+            placements[base] = "table"
+    if task.param("surface") == "drawer":
+        pins["drawer_open"] = True
+    if placements:
+        pins["placements"] = placements
+    return pins
+
+
+def sample_start(task: Task, rng: np.random.Generator, max_tries: int = 500) -> layout.SceneLayout:
+    """A layout from which the task's preconditions hold, drawn from rng."""
+    for _ in range(max_tries):
+        scene = layout.sample_layout(rng, **_pins(task, rng))
+        if satisfied(symbolic_from_layout(scene), task.requires):
+            return scene
+    raise StartStateError(f"no valid start state found for {task.name} in {max_tries} tries")
