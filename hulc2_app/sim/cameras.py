@@ -7,13 +7,19 @@ offsamples is 0 (no MSAA). One scene update serves both cameras.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from hulc2_app.config import CameraConfig
-from hulc2_app.sim.scene import GROUP_LOW_POLY, GROUP_SHARED
+from hulc2_app.sim.scene import GROUP_FULL_MESH, GROUP_LOW_POLY, GROUP_SHARED
+
+# Mesa's llvmpipe rasterises in worker threads by default; for 200x200 and 84x84 images the hand-off
+# costs more than it saves (measured: ~30% more steps/s rasterising in the calling thread), and it
+# leaves the other core to a second worker process. Read when the GL context is created.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 @dataclass(frozen=True)
@@ -90,58 +96,69 @@ def calibration(model: mujoco.MjModel, data: mujoco.MjData, camera: CameraConfig
 
 
 class CameraRenderer:
-    """Renders RGB and metric depth for a fixed set of MJCF cameras into one offscreen buffer."""
+    """Renders RGB and metric depth for a fixed set of MJCF cameras into one offscreen buffer.
 
-    def __init__(self, model: mujoco.MjModel, cameras: tuple[CameraConfig, ...]) -> None:
+    The cameras' viewports sit side by side in one framebuffer and are read back with a single
+    mjr_readPixels (on llvmpipe every read-back waits for the rasteriser).
+    """
+
+    def __init__(self, model: mujoco.MjModel, cameras: tuple[CameraConfig, ...], cheap: bool = True) -> None:
+        """cheap=False draws the full meshes with shadows and reflections (the benchmark's reference)."""
         self._model = model
         self._cameras = cameras
-        width = max(c.width for c in cameras)
+        width = sum(c.width for c in cameras)
         height = max(c.height for c in cameras)
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        self._gl = mujoco.GLContext(width, height)
+        self._gl = mujoco.GLContext(model.vis.global_.offwidth, model.vis.global_.offheight)
         self._gl.make_current()
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-            self._scene.flags[flag] = 0
+            self._scene.flags[flag] = 0 if cheap else 1
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[GROUP_SHARED] = 1
-        self._option.geomgroup[GROUP_LOW_POLY] = 1
+        self._option.geomgroup[GROUP_LOW_POLY if cheap else GROUP_FULL_MESH] = 1
         self._option.sitegroup[:] = 0
         self._perturb = mujoco.MjvPerturb()
         self._mjv_cameras = []
+        self._viewports = []
+        left = 0
         for cam in cameras:
             mjv_cam = mujoco.MjvCamera()
             mjv_cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
             mjv_cam.fixedcamid = model.camera(cam.name).id
             self._mjv_cameras.append(mjv_cam)
+            self._viewports.append(mujoco.MjrRect(left, 0, cam.width, cam.height))
+            left += cam.width
+        self._whole = mujoco.MjrRect(0, 0, width, height)
         extent = model.stat.extent
         self._near = model.vis.map.znear * extent
         self._far = model.vis.map.zfar * extent
-        self._buffers = [
-            (np.empty((c.height, c.width, 3), np.uint8), np.empty((c.height, c.width), np.float32)) for c in cameras
-        ]
+        self._rgb = np.empty((height, width, 3), np.uint8)
+        self._zbuf = np.empty((height, width), np.float32)
 
     def render(self, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
         """(rgb uint8 HxWx3, depth float32 HxW in metres) per camera, rows top to bottom."""
         self._gl.make_current()
-        out = []
         mujoco.mjv_updateScene(
             self._model, data, self._option, self._perturb, self._mjv_cameras[0],
             mujoco.mjtCatBit.mjCAT_ALL, self._scene,
         )
-        for i, (cam, mjv_cam) in enumerate(zip(self._cameras, self._mjv_cameras, strict=False)):
+        for i, (mjv_cam, viewport) in enumerate(zip(self._mjv_cameras, self._viewports, strict=True)):
             if i > 0:  # the geoms are the same for every camera: only move the viewpoint
                 mujoco.mjv_updateCamera(self._model, data, mjv_cam, self._scene)
-            viewport = mujoco.MjrRect(0, 0, cam.width, cam.height)
             mujoco.mjr_render(viewport, self._scene, self._context)
-            rgb, zbuf = self._buffers[i]
-            mujoco.mjr_readPixels(rgb, zbuf, viewport, self._context)
+        mujoco.mjr_readPixels(self._rgb, self._zbuf, self._whole, self._context)
+        out = []
+        for cam, viewport in zip(self._cameras, self._viewports, strict=True):
+            cols = slice(viewport.left, viewport.left + cam.width)
+            rows = slice(cam.height - 1, None, -1)  # OpenGL rows run bottom to top
+            zbuf = self._zbuf[rows, cols]
             depth = self._near / (1.0 - zbuf * (1.0 - self._near / self._far))
-            out.append((rgb[::-1].copy(), depth[::-1].astype(np.float32)))
+            out.append((self._rgb[rows, cols].copy(), depth.astype(np.float32)))
         return out
 
     def close(self) -> None:

@@ -1,8 +1,8 @@
 """TCP pose targets -> joint position commands, by mink differential IK on the robot-only model.
 
 Each control step solves one QP (FrameTask on the TCP site, a light PostureTask that keeps the elbow
-in a natural configuration, joint position and velocity limits; solver daqp) from the measured joint
-positions and integrates the velocity over the control period.
+in a natural configuration, joint position and velocity limits; solver daqp) from the previous joint
+command and integrates the velocity over the control period; position actuators track the result.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class IKController:
         self._tasks = [self._tcp_task, self._posture_task]
         self._limits = [
             mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(self.model, dict(zip(ARM_JOINTS, config.max_joint_velocity, strict=False))),
+            mink.VelocityLimit(self.model, dict(zip(ARM_JOINTS, config.max_joint_velocity, strict=True))),
         ]
 
     @staticmethod
@@ -53,7 +53,7 @@ class IKController:
              dt: float) -> np.ndarray:
         """Arm joint command after moving towards the target TCP pose for dt seconds."""
         q = self.full_q(arm_q, finger)
-        # Measured joints can sit a hair outside a limit after a contact; the QP needs them inside.
+        # A configuration a hair outside a limit makes the QP infeasible; keep it inside.
         q = np.clip(q, self.model.jnt_range[:, 0] + 1e-6, self.model.jnt_range[:, 1] - 1e-6)
         self._configuration.update(q)
         self._tcp_task.set_target(
@@ -62,7 +62,7 @@ class IKController:
         try:
             vel = mink.solve_ik(
                 self._configuration, self._tasks, dt, solver=self.config.solver,
-                damping=1e-4, limits=self._limits,
+                damping=1e-3, limits=self._limits,
             )
         except mink.NoSolutionFound as exc:  # pragma: no cover - limits are always feasible
             raise IKError(f"IK found no solution: {exc}") from exc

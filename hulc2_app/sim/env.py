@@ -209,11 +209,17 @@ class PlayTableEnv:
         d.userdata[_TARGET_POS] = bounded
         d.userdata[_TARGET_QUAT] = quat
         d.userdata[_GRIPPER] = 1.0 if action[6] > 0 else -1.0
-        arm_q = d.qpos[self._arm_qadr]
+        # IK integrates from the previous command, not the measured joints: feeding measurements
+        # back makes the nearly aligned joints 1 and 3 wind up near q2 = 0 (a singularity), and a
+        # blocked arm would otherwise drag its own target along.
+        arm_q = d.ctrl[self._arm_act]
         finger = float(d.qpos[self._finger_qadr[0]])
         d.ctrl[self._arm_act] = self.controller.step(arm_q, finger, bounded, quat, self.dt)
         d.ctrl[self._grip_act] = cfg.gripper_open_width if d.userdata[_GRIPPER] > 0 else 0.0
         mujoco.mj_step(m, d, nstep=self.n_substeps)
+        # mj_step leaves positions-derived quantities one substep stale; observations (and a
+        # restored state) must describe exactly the state vector.
+        mujoco.mj_forward(m, d)
         info.toggled = self._update_buttons()
         return info
 
@@ -234,7 +240,7 @@ class PlayTableEnv:
         d.userdata[_LIGHTS] = lights
         d.userdata[_LATCHES] = latched
         self._apply_lamps()
-        return tuple(c for c, t in zip(layout.LIGHTS, toggles, strict=False) if t)
+        return tuple(c for c, t in zip(layout.LIGHTS, toggles, strict=True) if t)
 
     def _apply_lamps(self) -> None:
         on = self.data.userdata[_LIGHTS] > 0.5
@@ -280,7 +286,7 @@ class PlayTableEnv:
         return float(self.data.userdata[_GRIPPER])
 
     def lights(self) -> dict[str, bool]:
-        return {c: bool(v > 0.5) for c, v in zip(layout.LIGHTS, self.data.userdata[_LIGHTS], strict=False)}
+        return {c: bool(v > 0.5) for c, v in zip(layout.LIGHTS, self.data.userdata[_LIGHTS], strict=True)}
 
     def drawer(self) -> float:
         return float(self.data.qpos[self._drawer_qadr])
