@@ -135,7 +135,7 @@ def sample_layout(
             if block == held or (stack and block == stack[0]):
                 continue
             surface = pinned.get(block) or _draw_surface(rng, weights, drawer_open)
-            pose = _place(rng, block, surface, layout.drawer, blocks)
+            pose = _place(rng, block, surface, layout.drawer, blocks, list(surfaces.values()).count(surface))
             if pose is None:
                 ok = False
                 break
@@ -160,11 +160,10 @@ def _draw_surface(rng: np.random.Generator, weights: dict[str, float], drawer_op
 
 def _place(
     rng: np.random.Generator, block: str, surface: str, drawer_q: float,
-    placed: dict[str, tuple[float, float, float, float]],
+    placed: dict[str, tuple[float, float, float, float]], already_there: int,
 ) -> tuple[float, float, float, float] | None:
     region = REGIONS[surface]
-    others = [p for p in placed.values() if abs(p[2] - (region.top_z + BLOCK_HALF[block][2])) < 0.03]
-    if len(others) >= region.max_blocks:
+    if already_there >= region.max_blocks:
         return None
     for _ in range(50):
         xy = region.sample(rng) + region_offset(surface, drawer_q)
