@@ -1,7 +1,7 @@
+import pytest
+
 from hulc2_app.sim.layout import BLOCKS, LIGHTS
 from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, TASKS, get_task
-
-import pytest
 
 
 def test_every_design_task_is_in_the_catalog():
