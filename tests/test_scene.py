@@ -1,3 +1,5 @@
+import warnings
+
 import mujoco
 import numpy as np
 
@@ -12,7 +14,9 @@ FRANKA_LIMITS = np.array([
 
 
 def test_scene_loads_without_warnings_and_steps_cleanly():
-    model = scene.load_scene_model()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = scene.load_scene_model()
     data = mujoco.MjData(model)
     mujoco.mj_step(model, data, nstep=200)
     assert all(w.number == 0 for w in data.warning)
