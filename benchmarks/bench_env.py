@@ -36,12 +36,16 @@ def _median_rate(env: PlayTableEnv, rng: np.random.Generator) -> float:
     return float(np.median(rates))
 
 
-def _render_ms(renderer: CameraRenderer, data: mujoco.MjData, repeats: int = 200) -> float:
+def _render_ms(renderer: CameraRenderer, data: mujoco.MjData, repeats: int = 300) -> float:
+    """Median ms per render call, after a warm-up (one GL context at a time: switching costs)."""
+    for _ in range(20):
+        renderer.render(data)
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         renderer.render(data)
         times.append(time.perf_counter() - start)
+    renderer.close()
     return float(np.median(times) * 1e3)
 
 

@@ -1,13 +1,13 @@
 """PlayTableEnv: the MuJoCo play table stepped at 15 Hz with relative or absolute TCP actions.
 
 The environment owns one MjModel/MjData and must be used from one thread. Its whole state, the
-light states and the controller's target included, is MuJoCo's integration state (mj_getState), so
-any frame can be restored and re-rendered exactly.
+light states and the controller's target included, is one MuJoCo state vector (mj_getState, see
+STATE_SPEC), so any frame can be restored and re-rendered exactly.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import mujoco
@@ -17,11 +17,25 @@ from hulc2_app.config import SimConfig
 from hulc2_app.sim import layout
 from hulc2_app.sim.cameras import CameraCalibration, CameraRenderer, calibration
 from hulc2_app.sim.controller import HOME_ARM_Q, IKController
-from hulc2_app.sim.rotations import euler_to_mat, mat_to_euler, mat_to_quat, quat_to_mat, rotvec_to_mat, top_down
+from hulc2_app.sim.rotations import (
+    euler_to_mat,
+    mat_to_euler,
+    mat_to_quat,
+    mat_to_rotvec,
+    quat_to_mat,
+    rotvec_to_mat,
+    top_down,
+)
 from hulc2_app.sim.scene import ROBOT_PREFIX, load_scene_model, scene_hash
 
 ActionKind = Literal["rel", "abs"]
-STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+# Everything that evolves in this scene (applied forces, mocap and equality flags never change), so
+# restoring it continues the simulation exactly; 122 numbers instead of mjSTATE_INTEGRATION's 293.
+_S = mujoco.mjtState
+STATE_SPEC = (
+    _S.mjSTATE_TIME | _S.mjSTATE_QPOS | _S.mjSTATE_QVEL | _S.mjSTATE_ACT | _S.mjSTATE_WARMSTART
+    | _S.mjSTATE_CTRL | _S.mjSTATE_USERDATA
+)
 
 # userdata layout (scenes/playtable.xml reserves 14 slots).
 _LIGHTS = slice(0, 3)
@@ -56,6 +70,9 @@ class StepInfo:
     target_clipped: bool = False  # the TCP target left the workspace box and was clipped
     action_clipped: bool = False  # a rel action component was outside [-1, 1]
     toggled: tuple[str, ...] = ()  # lights whose state changed
+    # The step as both action kinds (what a recording stores): rel as applied, abs as the target.
+    rel: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    abs: np.ndarray = field(default_factory=lambda: np.zeros(7))
 
 
 def validate_action(action: np.ndarray, kind: str) -> np.ndarray:
@@ -206,9 +223,17 @@ class PlayTableEnv:
         bounded = np.clip(pos, low, high)
         info.target_clipped = bool(np.any(bounded != pos))
         quat = mat_to_quat(rot)
+        old_pos, old_rot = self.target_pose()
+        gripper = 1.0 if action[6] > 0 else -1.0
+        info.rel = np.concatenate([
+            (bounded - old_pos) / cfg.rel_position_scale,
+            mat_to_rotvec(rot @ old_rot.T) / cfg.rel_rotation_scale,
+            [gripper],
+        ])
+        info.abs = np.concatenate([bounded, mat_to_euler(rot), [gripper]])
         d.userdata[_TARGET_POS] = bounded
         d.userdata[_TARGET_QUAT] = quat
-        d.userdata[_GRIPPER] = 1.0 if action[6] > 0 else -1.0
+        d.userdata[_GRIPPER] = gripper
         # IK integrates from the previous command, not the measured joints: feeding measurements
         # back makes the nearly aligned joints 1 and 3 wind up near q2 = 0 (a singularity), and a
         # blocked arm would otherwise drag its own target along.
@@ -304,9 +329,11 @@ class PlayTableEnv:
         return float(np.linalg.norm(self.data.qvel[adr:adr + 3]))
 
     def camera_calibrations(self) -> dict[str, CameraCalibration]:
-        """Calibrations of both cameras in the current state (the gripper camera moves)."""
-        cams = (self.config.static_camera, self.config.gripper_camera)
-        return {c.name: calibration(self.model, self.data, c) for c in cams}
+        """Calibrations of the 'static' and 'gripper' cameras now (the gripper camera moves)."""
+        return {
+            "static": calibration(self.model, self.data, self.config.static_camera),
+            "gripper": calibration(self.model, self.data, self.config.gripper_camera),
+        }
 
     def close(self) -> None:
         if self._renderer is not None:

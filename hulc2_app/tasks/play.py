@@ -72,10 +72,16 @@ def choose_task(rng: np.random.Generator, state: SymbolicState) -> Task | None:
 
 
 def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig = PlayConfig(),
-                  on_step: StepHook | None = None, on_event: Callable[[PlayEvent], None] | None = None) -> PlayReport:
-    """Run scripted play for a number of control steps from a seeded layout, without resets."""
+                  on_step: StepHook | None = None, on_event: Callable[[PlayEvent], None] | None = None,
+                  on_reset: Callable[[dict], None] | None = None) -> PlayReport:
+    """Run scripted play for a number of control steps from a seeded layout, without resets.
+
+    on_reset gets the first observation, on_step(action, observation after it, info) every step.
+    """
     rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
+    first = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(first)
     report = PlayReport()
     started = time.perf_counter()
 

@@ -1,0 +1,1 @@
+"""Annotation: language windows over recordings (SQLite), auto-annotation by the oracle."""

@@ -1,0 +1,244 @@
+"""The annotation store: language windows over recordings in SQLite (WAL), never in the MCAP files.
+
+Every call opens its own connection, so several processes (the UI, `annotate auto`, a notebook)
+can write at once; WAL and a busy timeout serialise them without losing rows.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+MAX_TEXT = 500
+SOURCES = ("human", "auto")
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS recordings (
+    id TEXT PRIMARY KEY,
+    path TEXT NOT NULL,
+    frames INTEGER NOT NULL CHECK (frames >= 0),
+    control_hz REAL NOT NULL,
+    registered REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS windows (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    recording_id TEXT NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    start_frame INTEGER NOT NULL,
+    end_frame INTEGER NOT NULL,
+    text TEXT NOT NULL,
+    task TEXT,
+    source TEXT NOT NULL CHECK (source IN ('human', 'auto')),
+    created REAL NOT NULL,
+    updated REAL NOT NULL,
+    CHECK (start_frame >= 0 AND start_frame < end_frame)
+);
+CREATE INDEX IF NOT EXISTS windows_by_recording ON windows (recording_id, start_frame);
+"""
+
+
+class AnnotationError(ValueError):
+    """An annotation that cannot be stored as given; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class Window:
+    """A language-annotated window: frames start_frame..end_frame inclusive."""
+
+    id: int
+    recording_id: str
+    start_frame: int
+    end_frame: int
+    text: str
+    task: str | None
+    source: str
+    created: float
+    updated: float
+
+    @property
+    def length(self) -> int:
+        return self.end_frame - self.start_frame + 1
+
+
+class AnnotationStore:
+    """recordings/annotations.sqlite3 (or any path)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self._connect() as conn:
+            conn.executescript(_SCHEMA)
+
+    @contextlib.contextmanager
+    def _connect(self) -> Iterator[sqlite3.Connection]:
+        conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        try:
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute("PRAGMA busy_timeout=30000")
+            yield conn
+        finally:
+            conn.close()
+
+    # ---------------------------------------------------------------- recordings
+    def register_recording(self, recording_id: str, path: str | Path, frames: int, control_hz: float) -> None:
+        """Make a recording known (again); windows can only refer to known recordings."""
+        with self._connect() as conn:
+            conn.execute(
+                "INSERT INTO recordings (id, path, frames, control_hz, registered) VALUES (?, ?, ?, ?, ?) "
+                "ON CONFLICT(id) DO UPDATE SET path=excluded.path, frames=excluded.frames, control_hz=excluded.control_hz",
+                (recording_id, str(path), int(frames), float(control_hz), time.time()),
+            )
+
+    def recordings(self) -> dict[str, dict]:
+        with self._connect() as conn:
+            rows = conn.execute("SELECT id, path, frames, control_hz FROM recordings ORDER BY id").fetchall()
+        return {r[0]: {"path": r[1], "frames": r[2], "control_hz": r[3]} for r in rows}
+
+    # ---------------------------------------------------------------- windows
+    def _validate(self, conn: sqlite3.Connection, recording_id: str, start: int, end: int, text: str,
+                  source: str) -> str:
+        row = conn.execute("SELECT frames FROM recordings WHERE id = ?", (recording_id,)).fetchone()
+        if row is None:
+            raise AnnotationError(f"unknown recording {recording_id!r}: open or register it before annotating")
+        frames = row[0]
+        if not (isinstance(start, int | np.integer) and isinstance(end, int | np.integer)):
+            raise AnnotationError("start and end must be whole frame numbers")
+        if not 0 <= start < end <= frames - 1:
+            raise AnnotationError(
+                f"window {start}..{end} is not inside the recording (frames 0..{frames - 1}) with start before end"
+            )
+        text = " ".join(str(text).split())
+        if not text:
+            raise AnnotationError("the instruction is empty: describe what happens in the window")
+        if len(text) > MAX_TEXT:
+            raise AnnotationError(f"the instruction has {len(text)} characters; at most {MAX_TEXT} are allowed")
+        if source not in SOURCES:
+            raise AnnotationError(f"source must be one of {SOURCES}")
+        return text
+
+    def add(self, recording_id: str, start_frame: int, end_frame: int, text: str, task: str | None = None,
+            source: str = "human") -> Window:
+        """Store a new window; AnnotationError says what is wrong with invalid input."""
+        now = time.time()
+        with self._connect() as conn:
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                text = self._validate(conn, recording_id, start_frame, end_frame, text, source)
+                cursor = conn.execute(
+                    "INSERT INTO windows (recording_id, start_frame, end_frame, text, task, source, created, updated)"
+                    " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (recording_id, int(start_frame), int(end_frame), text, task, source, now, now),
+                )
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            return self.get(cursor.lastrowid, conn)
+
+    def get(self, window_id: int, conn: sqlite3.Connection | None = None) -> Window:
+        if conn is None:
+            with self._connect() as own:
+                return self.get(window_id, own)
+        row = conn.execute("SELECT * FROM windows WHERE id = ?", (window_id,)).fetchone()
+        if row is None:
+            raise AnnotationError(f"there is no annotation with id {window_id} (deleted?)")
+        return Window(*row)
+
+    def update(self, window_id: int, *, start_frame: int | None = None, end_frame: int | None = None,
+               text: str | None = None, task: str | None = None) -> Window:
+        """Edit a window's range, text or task."""
+        with self._connect() as conn:
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                old = self.get(window_id, conn)
+                start = old.start_frame if start_frame is None else start_frame
+                end = old.end_frame if end_frame is None else end_frame
+                new_text = self._validate(conn, old.recording_id, start, end, old.text if text is None else text,
+                                          old.source)
+                conn.execute(
+                    "UPDATE windows SET start_frame=?, end_frame=?, text=?, task=?, updated=? WHERE id=?",
+                    (int(start), int(end), new_text, old.task if task is None else task, time.time(), window_id),
+                )
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            return self.get(window_id, conn)
+
+    def delete(self, window_id: int) -> None:
+        with self._connect() as conn:
+            if conn.execute("DELETE FROM windows WHERE id = ?", (window_id,)).rowcount == 0:
+                raise AnnotationError(f"there is no annotation with id {window_id} (already deleted?)")
+
+    def windows(self, recording_id: str | None = None, source: str | None = None) -> list[Window]:
+        query, args = "SELECT * FROM windows", []
+        conditions = []
+        if recording_id is not None:
+            conditions.append("recording_id = ?")
+            args.append(recording_id)
+        if source is not None:
+            conditions.append("source = ?")
+            args.append(source)
+        if conditions:
+            query += " WHERE " + " AND ".join(conditions)
+        with self._connect() as conn:
+            return [Window(*r) for r in conn.execute(query + " ORDER BY recording_id, start_frame, id", args)]
+
+    # ---------------------------------------------------------------- statistics and export
+    def coverage(self, recording_id: str | None = None) -> dict:
+        """Windows versus frames (CALVIN's "1%" is windows ~ 1% of frames), share of frames covered, per task."""
+        recordings = self.recordings()
+        if recording_id is not None:
+            if recording_id not in recordings:
+                raise AnnotationError(f"unknown recording {recording_id!r}")
+            recordings = {recording_id: recordings[recording_id]}
+        frames = sum(r["frames"] for r in recordings.values())
+        windows = [w for w in self.windows() if w.recording_id in recordings]
+        covered = 0
+        for rid, rec in recordings.items():
+            mask = np.zeros(rec["frames"], dtype=bool)
+            for w in windows:
+                if w.recording_id == rid:
+                    mask[w.start_frame:w.end_frame + 1] = True
+            covered += int(mask.sum())
+        per_task: dict[str, int] = {}
+        for w in windows:
+            per_task[w.task or "(none)"] = per_task.get(w.task or "(none)", 0) + 1
+        return {
+            "recordings": len(recordings),
+            "frames": frames,
+            "windows": len(windows),
+            "windows_per_frame": len(windows) / frames if frames else 0.0,
+            "frames_covered": covered,
+            "share_covered": covered / frames if frames else 0.0,
+            "per_task": dict(sorted(per_task.items())),
+            "per_source": {s: sum(w.source == s for w in windows) for s in SOURCES},
+        }
+
+    def export_json(self, path: str | Path) -> Path:
+        path = Path(path)
+        data = {"recordings": self.recordings(), "windows": [w.__dict__ for w in self.windows()]}
+        path.write_text(json.dumps(data, indent=2))
+        return path
+
+    def export_calvin(self, path: str | Path) -> Path:
+        """CALVIN's auto_lang_ann layout as .npy: language ann/task and info indx (start, end inclusive).
+
+        Embeddings are added by the language module when a model is trained; recording ids go along
+        in info['recording'] since our frames are indexed per recording.
+        """
+        windows = self.windows()
+        data = {
+            "language": {"ann": [w.text for w in windows], "task": [w.task or "" for w in windows]},
+            "info": {"indx": [(w.start_frame, w.end_frame) for w in windows],
+                     "recording": [w.recording_id for w in windows]},
+        }
+        path = Path(path)
+        np.save(path, np.array(data, dtype=object), allow_pickle=True)
+        return path

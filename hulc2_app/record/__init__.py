@@ -1,0 +1,1 @@
+"""Recording: crash-safe MCAP play logs, their reader, recovery, collection and the dataset cache."""

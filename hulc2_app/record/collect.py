@@ -1,0 +1,112 @@
+"""`hulc2-app collect`: scripted play recorded to MCAP by parallel worker processes.
+
+Each worker owns one environment and writes one file; the parent only shows progress. A worker
+that dies leaves its file with the in-progress suffix, which recovery turns into a valid recording.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hulc2_app.config import SimConfig
+
+
+@dataclass
+class WorkerResult:
+    worker: int
+    path: str | None
+    frames: int
+    bytes: int
+    tasks_attempted: int
+    tasks_succeeded: int
+    blocks_lost: list[str]
+    seconds: float
+    error: str | None = None
+
+
+@dataclass
+class CollectReport:
+    workers: list[WorkerResult] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def frames(self) -> int:
+        return sum(w.frames for w in self.workers)
+
+    def to_dict(self, control_hz: float) -> dict:
+        simulated = self.frames / control_hz
+        size = sum(w.bytes for w in self.workers)
+        return {
+            "files": [w.path for w in self.workers if w.path],
+            "frames": self.frames,
+            "simulated_minutes": simulated / 60,
+            "wall_seconds": self.seconds,
+            "real_time_factor": simulated / self.seconds if self.seconds else 0.0,
+            "megabytes": size / 1e6,
+            "megabytes_per_minute": size / 1e6 / (simulated / 60) if simulated else 0.0,
+            "tasks_attempted": sum(w.tasks_attempted for w in self.workers),
+            "tasks_succeeded": sum(w.tasks_succeeded for w in self.workers),
+            "blocks_lost": sum(len(w.blocks_lost) for w in self.workers),
+            "errors": [w.error for w in self.workers if w.error],
+            "workers": [w.__dict__ for w in self.workers],
+        }
+
+
+def _worker(index: int, steps: int, seed: int, out: str, progress) -> WorkerResult:
+    from hulc2_app.record.session import EnvRecording
+    from hulc2_app.sim.env import PlayTableEnv
+    from hulc2_app.tasks.play import scripted_play
+
+    started = time.perf_counter()
+    env = PlayTableEnv(SimConfig())
+    session = EnvRecording(env, out, source="scripted", seed=seed)
+    pending = 0
+
+    def on_step(action, obs, info):
+        nonlocal pending
+        session.step(action, obs, info)
+        pending += 1
+        if pending == 15:
+            progress.put(pending)
+            pending = 0
+
+    def on_event(event):
+        session.recorder.event("task", task=event.task, start_frame=event.start_step, end_frame=event.end_step,
+                               success=event.success)
+
+    try:
+        report = scripted_play(env, steps, seed, on_step=on_step, on_event=on_event, on_reset=session.start)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent; the file stays recoverable
+        return WorkerResult(index, str(session.recorder.path), session.recorder.frames, session.recorder.bytes_written,
+                            0, 0, [], time.perf_counter() - started, f"{type(exc).__name__}: {exc}")
+    progress.put(pending)
+    frames, size = session.recorder.frames, session.recorder.bytes_written
+    path = session.close()
+    return WorkerResult(index, str(path), frames, path.stat().st_size if path.exists() else size,
+                        report.attempted, report.succeeded, report.blocks_lost, time.perf_counter() - started)
+
+
+def collect(minutes: float, workers: int, out: str | Path, seed: int, show_progress: bool = True) -> CollectReport:
+    """Record `minutes` of simulated scripted play in total, split over `workers` processes."""
+    from tqdm import tqdm
+
+    control_hz = SimConfig().control_hz
+    total = int(round(minutes * 60 * control_hz))
+    shares = [total // workers + (1 if i < total % workers else 0) for i in range(workers)]
+    out = str(Path(out))
+    Path(out).mkdir(parents=True, exist_ok=True)
+    context = mp.get_context("spawn")  # each worker creates its own GL context from scratch
+    started = time.perf_counter()
+    with context.Manager() as manager, context.Pool(workers) as pool:
+        progress = manager.Queue()
+        jobs = [pool.apply_async(_worker, (i, n, seed + i, out, progress)) for i, n in enumerate(shares) if n > 0]
+        with tqdm(total=total, unit="frame", desc="collect", disable=not show_progress) as bar:
+            while not all(j.ready() for j in jobs) or not progress.empty():
+                while not progress.empty():
+                    bar.update(progress.get())
+                time.sleep(0.1)
+        results = [j.get() for j in jobs]
+    return CollectReport(results, time.perf_counter() - started)

@@ -1,0 +1,45 @@
+"""Recording an environment as it runs: the glue between PlayTableEnv steps and the Recorder.
+
+Frame k holds the observation at step k and the action taken from it (CALVIN's convention).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hulc2_app.record.recorder import RecordConfig, Recorder
+from hulc2_app.sim.env import PlayTableEnv, StepInfo
+
+
+class EnvRecording:
+    """Feeds an environment's steps to a Recorder; call start(obs) after reset, then step()."""
+
+    def __init__(self, env: PlayTableEnv, directory: str | Path, source: str, seed: int | None = None,
+                 name: str | None = None, config: RecordConfig = RecordConfig()) -> None:
+        self.env = env
+        self.recorder = Recorder(directory, source=source, scene_hash=env.scene_hash, control_hz=env.config.control_hz,
+                                 calibrations=env.camera_calibrations(), seed=seed, name=name, config=config)
+        self._obs: dict | None = None
+        self._calibrations = None
+        self._tcp = None
+
+    def start(self, obs: dict) -> None:
+        """The observation the first recorded action will be taken from."""
+        self._remember(obs)
+
+    def _remember(self, obs: dict) -> None:
+        self._obs = obs
+        self._calibrations = self.env.camera_calibrations()
+        self._tcp = self.env.tcp_pose()
+
+    def step(self, action: np.ndarray, obs: dict, info: StepInfo) -> None:
+        """Record the frame the action was taken from; obs (after the action) becomes the next one."""
+        if self._obs is None:
+            raise RuntimeError("call start(observation) before recording steps")
+        self.recorder.write(self._obs, info.rel, info.abs, self._calibrations, self._tcp)
+        self._remember(obs)
+
+    def close(self) -> Path:
+        return self.recorder.close()
