@@ -1,4 +1,4 @@
-"""`hulc2-app` sub-commands. Every command runs headless; `serve` (the default) will start the UI."""
+"""`hulc2-app` sub-commands. `serve` (the default) starts the browser app; the rest run headless."""
 
 from __future__ import annotations
 
@@ -174,15 +174,33 @@ def _cache(args: argparse.Namespace) -> dict:
 
 
 def _serve(args: argparse.Namespace) -> dict | None:
-    from hulc2_app.record.recovery import recover_all
+    import ipaddress
+    import socket
+    import webbrowser
 
-    if os.path.isdir(args.recordings):
-        for result in recover_all(args.recordings):
-            kept = f"{result.frames} frames kept in {result.recovered}" if result.recovered else "nothing was complete"
-            print(f"recovered unfinished recording {result.original}: {kept} (original in {result.kept_original})",
-                  file=sys.stderr)
-    print("The browser app arrives with the UI issue. Headless commands available now:", file=sys.stderr)
-    print(_parser().format_help(), file=sys.stderr)
+    try:
+        loopback = ipaddress.ip_address(socket.gethostbyname(args.host)).is_loopback
+    except (OSError, ValueError):
+        raise UsageError(f"cannot resolve --host {args.host}") from None
+    if not loopback and not args.allow_remote:
+        raise UsageError(f"--host {args.host} listens beyond this machine; add --allow-remote if that is intended")
+    from hulc2_app.ui.app import App, ServeConfig
+
+    try:
+        app = App(ServeConfig(args.host, args.port, args.recordings))
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {args.host}:{args.port} ({exc}); pick another --port") from None
+    for result in app.controller.recovered:
+        kept = f"{result.frames} frames kept in {result.recovered}" if result.recovered else "nothing was complete"
+        print(f"recovered unfinished recording {result.original}: {kept} (original in {result.kept_original})",
+              file=sys.stderr)
+    print(f"hulc2-app is running at {app.url}  (Ctrl+C to stop)", flush=True)
+    if not args.headless:
+        webbrowser.open(app.url)
+    try:
+        app.wait()
+    finally:
+        app.close()
     return None
 
 
@@ -198,6 +216,10 @@ def _parser() -> argparse.ArgumentParser:
 
     p = add("serve", "start the browser app (default)")
     p.add_argument("--recordings", default="recordings", help="recordings folder (unfinished ones are recovered)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not a loopback address")
+    p.add_argument("--headless", action="store_true", help="do not open a browser (servers, tests)")
     add("tasks", "list the task catalog with its language templates")
     p = add("expert", "run each task's scripted expert from seeded valid start states")
     p.add_argument("--trials", type=int, default=20)

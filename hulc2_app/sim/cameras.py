@@ -7,6 +7,7 @@ offsamples is 0 (no MSAA). One scene update serves both cameras.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 
@@ -111,9 +112,9 @@ class CameraRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self._gl = mujoco.GLContext(model.vis.global_.offwidth, model.vis.global_.offheight)
-        self._gl.make_current()
-        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        with self._current():
+            self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
             self._scene.flags[flag] = 0 if cheap else 1
@@ -140,18 +141,18 @@ class CameraRenderer:
         self._rgb = np.empty((height, width, 3), np.uint8)
         self._zbuf = np.empty((height, width), np.float32)
 
+    def _current(self):
+        """Make the GL context current only while rendering, so any one thread may render next
+        (the app builds the environment in one thread and steps it in another)."""
+        if hasattr(self._gl, "as_current"):
+            return self._gl.as_current()
+        self._gl.make_current()
+        return contextlib.nullcontext()
+
     def render(self, data: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
         """(rgb uint8 HxWx3, depth float32 HxW in metres) per camera, rows top to bottom."""
-        self._gl.make_current()
-        mujoco.mjv_updateScene(
-            self._model, data, self._option, self._perturb, self._mjv_cameras[0],
-            mujoco.mjtCatBit.mjCAT_ALL, self._scene,
-        )
-        for i, (mjv_cam, viewport) in enumerate(zip(self._mjv_cameras, self._viewports, strict=True)):
-            if i > 0:  # the geoms are the same for every camera: only move the viewpoint
-                mujoco.mjv_updateCamera(self._model, data, mjv_cam, self._scene)
-            mujoco.mjr_render(viewport, self._scene, self._context)
-        mujoco.mjr_readPixels(self._rgb, self._zbuf, self._whole, self._context)
+        with self._current():
+            self._draw(data)
         out = []
         for cam, viewport in zip(self._cameras, self._viewports, strict=True):
             cols = slice(viewport.left, viewport.left + cam.width)
@@ -161,6 +162,18 @@ class CameraRenderer:
             out.append((self._rgb[rows, cols].copy(), depth.astype(np.float32)))
         return out
 
+    def _draw(self, data: mujoco.MjData) -> None:
+        mujoco.mjv_updateScene(
+            self._model, data, self._option, self._perturb, self._mjv_cameras[0],
+            mujoco.mjtCatBit.mjCAT_ALL, self._scene,
+        )
+        for i, (mjv_cam, viewport) in enumerate(zip(self._mjv_cameras, self._viewports, strict=True)):
+            if i > 0:  # the geoms are the same for every camera: only move the viewpoint
+                mujoco.mjv_updateCamera(self._model, data, mjv_cam, self._scene)
+            mujoco.mjr_render(viewport, self._scene, self._context)
+        mujoco.mjr_readPixels(self._rgb, self._zbuf, self._whole, self._context)
+
     def close(self) -> None:
-        self._context.free()
+        with self._current():
+            self._context.free()
         self._gl.free()

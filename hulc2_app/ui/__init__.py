@@ -1,0 +1,1 @@
+"""The browser app (viser): one module per tab around a server-side AppController."""

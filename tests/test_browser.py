@@ -1,0 +1,165 @@
+"""The app in a real browser: headless Chromium driven by Playwright (Debian's chromium).
+
+Move the TCP target with the gizmo, close the gripper, record ~3 s, stop, open the recording in
+the Recordings tab, save an annotation; then check the SQLite row and the MCAP file.
+Set HULC2_SCREENSHOTS=docs/images to refresh the README's screenshots.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hulc2_app.record.reader import inspect
+from hulc2_app.sim.rotations import quat_to_mat
+from hulc2_app.ui.app import App, ServeConfig
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float = 30.0, what: str = "condition"):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def pixel(camera, point: np.ndarray, box: dict) -> tuple[float, float]:
+    """Where a world point appears on the canvas, from the client's camera (OpenCV convention)."""
+    rot = quat_to_mat(np.asarray(camera.wxyz))
+    x, y, z = rot.T @ (np.asarray(point) - np.asarray(camera.position))
+    f = (box["height"] / 2) / np.tan(camera.fov / 2)
+    return box["x"] + box["width"] / 2 + f * x / z, box["y"] + box["height"] / 2 + f * y / z
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.fail("the browser test needs Debian's chromium (apt-get install chromium; ./dev test installs it)")
+    meshes = os.environ.get("HULC2_VIEW_MESHES", "low")  # headless Chromium renders WebGL in software
+    app = App(ServeConfig(port=_free_port(), recordings=str(tmp_path_factory.mktemp("ui-recordings")), view_meshes=meshes))
+    yield app
+    app.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        yield browser
+        browser.close()
+
+
+def _shot(page, name: str, tmp_path: Path) -> None:
+    page.screenshot(path=str(tmp_path / f"{name}.png"))
+    target = os.environ.get("HULC2_SCREENSHOTS")
+    if target:
+        page.screenshot(path=str(Path(target) / f"{name}.png"))
+
+
+def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
+    page = browser.new_page(viewport={"width": 960, "height": 600})
+    page.goto(app.url)
+    page.get_by_role("button", name="Close gripper").wait_for(timeout=60000)
+    client = wait_for(lambda: next(iter(app.server.get_clients().values()), None), what="a connected client")
+    wait_for(lambda: client.camera._state.update_timestamp != 0.0, what="the client camera")
+    time.sleep(1.0)
+    box = page.locator("canvas").first.bounding_box()
+
+    # Drag the gizmo's x arrow: the teleop goal and then the robot follow.
+    goal0 = app.controller.goal_pose()[0]
+    tcp0 = app.controller.tcp_pose()[0]
+    grab = pixel(client.camera, goal0 + [0.13, 0, 0], box)
+    drop = pixel(client.camera, goal0 + [0.23, 0, 0], box)
+    page.mouse.move(*grab)
+    page.mouse.down()
+    page.mouse.move(*drop, steps=12)
+    page.mouse.up()
+    wait_for(lambda: app.controller.goal_pose()[0][0] - goal0[0] > 0.04, what="the gizmo to move the goal")
+    wait_for(lambda: app.controller.tcp_pose()[0][0] - tcp0[0] > 0.03, what="the robot to follow")
+    _shot(page, "teleop", tmp_path)
+
+    page.get_by_role("button", name="Close gripper").click()
+    wait_for(lambda: app.controller.loop.gripper < 0, what="the gripper command")
+    page.get_by_role("button", name="Open gripper").wait_for()
+
+    page.get_by_role("button", name="Start recording").click()
+    wait_for(lambda: app.controller.recording, what="recording to start")
+    started = time.time()
+    time.sleep(3.0)
+    page.get_by_role("button", name="Stop recording").click()
+    files = wait_for(lambda: list(Path(app.config.recordings).glob("*.mcap")), what="the finished recording")
+    elapsed = time.time() - started
+    summary = inspect(files[0], verify=True)
+    # 15 frames a second of recording (a slow software-rendered browser may stretch the 3 s).
+    assert not summary.damaged and 40 <= summary.frames <= 15 * elapsed + 5, (summary.frames, elapsed)
+    assert summary.metadata["source"] == "teleop"
+
+    page.get_by_role("tab", name="Recordings").click()
+    page.get_by_text("annotated windows").wait_for(timeout=30000)
+    # viser's label is not tied to its input: take the input in the label's row.
+    instruction = page.locator("label:text-is('Instruction')").locator("xpath=ancestor::div[.//input][1]//input")
+    instruction.fill("close the gripper while moving forward")
+    instruction.press("Enter")
+    wait_for(lambda: app.recordings.text.value == "close the gripper while moving forward", what="the text field")
+    page.get_by_role("button", name="Save annotation").click()
+    rows = wait_for(lambda: app.controller.store.windows(), what="the annotation row")
+    assert len(rows) == 1
+    row = rows[0]
+    assert row.recording_id == summary.recording_id and row.text == "close the gripper while moving forward"
+    assert 0 <= row.start_frame < row.end_frame < summary.frames and row.source == "human"
+    page.get_by_text("Annotation saved").wait_for(timeout=10000)
+    _shot(page, "recordings", tmp_path)
+
+    # Bad input: a notification, no crash, nothing stored.
+    instruction.fill("   ")
+    instruction.press("Enter")
+    wait_for(lambda: app.recordings.text.value.strip() == "", what="the emptied text field")
+    page.get_by_role("button", name="Save annotation").click()
+    page.get_by_text("the instruction is empty").wait_for(timeout=10000)
+    assert len(app.controller.store.windows()) == 1
+
+    # A second browser sees the robot move too.
+    second = page.context.browser.new_page(viewport={"width": 960, "height": 600})
+    second.goto(app.url)
+    second.get_by_role("button", name="Start recording").wait_for(timeout=60000)
+    wait_for(lambda: len(app.server.get_clients()) == 2, what="two clients")
+    time.sleep(1.5)
+    canvases = [p.locator("canvas").first for p in (page, second)]
+    before = [_pixels(c.screenshot()) for c in canvases]
+    goal, wxyz = app.controller.goal_pose()
+    tcp = app.controller.tcp_pose()[0]
+    app.controller.set_target(goal + [-0.12, 0.15, 0.08], wxyz)
+    wait_for(lambda: np.linalg.norm(app.controller.tcp_pose()[0] - tcp) > 0.15, what="the robot to move")
+    time.sleep(1.5)
+    for canvas, old in zip(canvases, before, strict=True):
+        changed = np.mean(np.any(np.abs(_pixels(canvas.screenshot()) - old) > 30, axis=-1))
+        assert changed > 0.005, "a browser did not see the robot move"
+    second.close()
+    page.close()
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    from io import BytesIO
+
+    from PIL import Image
+
+    return np.asarray(Image.open(BytesIO(png)).convert("RGB")).astype(int)
