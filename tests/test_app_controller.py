@@ -35,15 +35,17 @@ def test_teleop_goal_moves_the_robot_and_records(controller):
     controller.set_target(goal + [0.06, -0.05, -0.08], wxyz)
     controller.set_gripper(False)
     name = controller.start_recording()
-    with pytest.raises(UserError, match="already running"):
-        controller.start_recording()
-    with pytest.raises(UserError, match="stop the recording"):
-        controller.reset(1)
-    _wait(lambda: np.linalg.norm(controller.tcp_pose()[0] - tcp0 - [0.06, -0.05, -0.08]) < 0.01)
-    time.sleep(1.0)
-    status = controller.status()
-    assert status["recording"] and status["frames"] > 10 and 13.0 < status["sim_hz"] < 17.0
-    path = controller.stop_recording()
+    try:
+        with pytest.raises(UserError, match="already running"):
+            controller.start_recording()
+        with pytest.raises(UserError, match="stop the recording"):
+            controller.reset(1)
+        _wait(lambda: np.linalg.norm(controller.tcp_pose()[0] - tcp0 - [0.06, -0.05, -0.08]) < 0.01)
+        time.sleep(3.5)
+        status = controller.status()
+        assert status["recording"] and status["frames"] > 40 and 13.5 < status["sim_hz"] < 16.5, status
+    finally:
+        path = controller.stop_recording()
     assert path.name == f"{name}.mcap"
     with pytest.raises(UserError, match="no recording"):
         controller.stop_recording()

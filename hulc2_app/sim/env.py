@@ -7,6 +7,7 @@ STATE_SPEC), so any frame can be restored and re-rendered exactly.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -118,6 +119,7 @@ class PlayTableEnv:
             CameraRenderer(m, (config.static_camera, config.gripper_camera)) if config.render else None
         )
         self._workspace = config.workspace
+        self.render_ms = 0.0  # time the last observation's camera images took
         self.reset(seed=0)
 
     # ----------------------------------------------------------------- state
@@ -276,7 +278,9 @@ class PlayTableEnv:
         """Observation dict: camera images (if rendering), robot_obs, scene_obs and the state."""
         obs = {"robot_obs": self.robot_obs(), "scene_obs": self.scene_obs(), "state": self.get_state()}
         if self._renderer is not None:
+            started = time.perf_counter()
             (rgb_s, depth_s), (rgb_g, depth_g) = self._renderer.render(self.data)
+            self.render_ms = (time.perf_counter() - started) * 1e3
             obs.update(rgb_static=rgb_s, depth_static=depth_s, rgb_gripper=rgb_g, depth_gripper=depth_g)
         return obs
 

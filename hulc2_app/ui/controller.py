@@ -157,7 +157,8 @@ class AppController:
                 "megabytes": rec.bytes_written / 1e6}
 
     def status(self) -> dict:
-        return {"sim_hz": self.loop.rate_hz, "step_ms": self.loop.step_ms, **self.recording_status()}
+        return {"sim_hz": self.loop.rate_hz, "step_ms": self.loop.step_ms, "render_ms": self.env.render_ms,
+                **self.recording_status()}
 
     # ---------------------------------------------------------------- recordings and annotation
     def recordings(self) -> list[RecordingRow]:

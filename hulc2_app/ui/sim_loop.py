@@ -6,6 +6,7 @@ between steps, then steps the environment at 15 Hz real time towards the teleop 
 
 from __future__ import annotations
 
+import collections
 import queue
 import threading
 import time
@@ -34,9 +35,9 @@ class SimLoop:
         self.goal_rot = goal_rot
         self.gripper = 1.0
         self.obs = env.observe()
-        self.rate_hz = 0.0
         self.step_ms = 0.0
         self.steps = 0
+        self._ticks: collections.deque[float] = collections.deque(maxlen=46)  # ~3 s of steps
 
     def start(self) -> None:
         self._thread.start()
@@ -58,6 +59,14 @@ class SimLoop:
             return future
         self._commands.put((command, future))
         return future
+
+    @property
+    def rate_hz(self) -> float:
+        """Steps per second over the last few seconds."""
+        ticks = list(self._ticks)
+        if len(ticks) < 2:
+            return 0.0
+        return (len(ticks) - 1) / max(ticks[-1] - ticks[0], 1e-9)
 
     def call(self, command: Callable[[PlayTableEnv], Any], timeout: float = 10.0) -> Any:
         return self.post(command).result(timeout)
@@ -98,7 +107,6 @@ class SimLoop:
     def _run(self) -> None:
         period = self.env.dt
         next_tick = time.perf_counter()
-        last = next_tick
         while not self._stop.is_set():
             self._drain()
             started = time.perf_counter()
@@ -107,9 +115,7 @@ class SimLoop:
             for listener in self._listeners:
                 listener(self.env, self.obs, info)
             self.steps += 1
-            now = time.perf_counter()
-            self.rate_hz = 0.9 * self.rate_hz + 0.1 * (1.0 / max(now - last, 1e-6)) if self.steps > 1 else 1.0 / period
-            last = now
+            self._ticks.append(time.perf_counter())
             next_tick += period
             delay = next_tick - time.perf_counter()
             if delay > 0:

@@ -93,7 +93,7 @@ class TeleopTab:
 
     def _status_text(self) -> str:
         s = self.controller.status()
-        line = f"**sim** {s['sim_hz']:.1f} Hz · step {s['step_ms']:.1f} ms"
+        line = f"**sim** {s['sim_hz']:.1f} Hz · step {s['step_ms']:.1f} ms · render {s['render_ms']:.1f} ms"
         if s["recording"]:
             line += f" · 🔴 **REC** {s['frames']} frames · {s['seconds']:.1f} s · {s['megabytes']:.2f} MB"
         else:
