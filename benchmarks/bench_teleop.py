@@ -39,11 +39,13 @@ def main() -> None:
         time.sleep(2.0)
 
         streamed = threading.Event()
-        state = {"from": None, "moved_at": None}
+        state = {"tcp": None, "from": None, "moved_at": None}
 
         def after_stream(env, obs, info):  # runs in the sim thread after the scene update was queued
+            tcp = env.tcp_pose()[0]
+            state["tcp"] = tcp
             if state["from"] is not None and state["moved_at"] is None:
-                if np.linalg.norm(env.tcp_pose()[0] - state["from"]) > 0.002:
+                if np.linalg.norm(tcp - state["from"]) > 0.002:
                     state["moved_at"] = time.perf_counter()
                     streamed.set()
 
@@ -51,11 +53,14 @@ def main() -> None:
         latencies = []
         rng = np.random.default_rng(0)
         for _ in range(40):
-            time.sleep(rng.uniform(0.2, 0.4))  # land anywhere in the control period
+            # Wait for the arm to settle, then change the goal at a random moment of the control
+            # period, as a gizmo drag does (no call into the sim thread first: that would sync to it).
+            time.sleep(0.6 + rng.uniform(0.0, 1 / 15))
             goal, wxyz = app.controller.goal_pose()
             step = rng.uniform(-0.04, 0.04, 3)
-            state["from"], state["moved_at"] = app.controller.tcp_pose()[0], None
+            state["moved_at"] = None
             streamed.clear()
+            state["from"] = state["tcp"].copy()
             start = time.perf_counter()
             app.controller.set_target(goal + step, wxyz)  # what the gizmo callback does
             streamed.wait(2.0)
