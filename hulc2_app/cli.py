@@ -173,6 +173,22 @@ def _cache(args: argparse.Namespace) -> dict:
     return {"built": built, "skipped": skipped}
 
 
+def _labels(args: argparse.Namespace) -> dict:
+    from hulc2_app.annotate.auto import scan
+    from hulc2_app.annotate.labels import extract_all
+
+    if not os.path.isdir(args.recordings):
+        raise UsageError(f"no recordings folder at {args.recordings}")
+    if args.horizon < 1:
+        raise UsageError("--horizon must be at least 1 frame")
+    store = _store(args.recordings)
+    scan(args.recordings, store)
+    labels = extract_all(args.recordings, store, args.horizon)
+    out = args.out or os.path.join(args.recordings, "affordance_labels.npz")
+    labels.save(out)
+    return {"saved": out, **labels.stats()}
+
+
 def _serve(args: argparse.Namespace) -> dict | None:
     import ipaddress
     import socket
@@ -250,6 +266,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--format", choices=("calvin", "json"), default="calvin")
     p.add_argument("--out", help="export file (.npy for calvin, .json for json)")
+    p = add("labels", "affordance labels: where the gripper closed, for the annotated frames before it")
+    p.add_argument("action", choices=("extract",))
+    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--horizon", type=int, default=30, help="frames labelled before each interaction (2 s)")
+    p.add_argument("--out", help="output .npz (default: <recordings>/affordance_labels.npz)")
     p = add("cache", "build the training cache (numpy memmaps) of every recording")
     p.add_argument("action", choices=("build",))
     p.add_argument("--recordings", default="recordings")
@@ -260,7 +281,7 @@ def _parser() -> argparse.ArgumentParser:
 
 _COMMANDS = {
     "serve": _serve, "tasks": _tasks, "expert": _expert, "chains": _chains, "play": _play, "collect": _collect,
-    "info": _info, "recover": _recover, "annotate": _annotate, "cache": _cache,
+    "info": _info, "recover": _recover, "annotate": _annotate, "cache": _cache, "labels": _labels,
 }
 
 

@@ -82,6 +82,16 @@ class Snapshot:
         return bool({"robot", "pad"} & self.touching[block])
 
 
+def fingers_in_contact(env: PlayTableEnv) -> bool:
+    """Whether a finger pad touches anything that is not the robot (a block, a handle, a button...)."""
+    labels = _geom_labels(id(env.model), env.model)
+    for g1, g2 in env.data.contact.geom[: env.data.ncon]:
+        l1, l2 = labels[g1], labels[g2]
+        if (l1 == "pad" and l2 not in ("pad", "robot")) or (l2 == "pad" and l1 not in ("pad", "robot")):
+            return True
+    return False
+
+
 def snapshot(env: PlayTableEnv) -> Snapshot:
     """Read a Snapshot off the environment's current MuJoCo state."""
     model, data = env.model, env.data

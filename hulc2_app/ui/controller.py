@@ -249,6 +249,13 @@ class AppController:
         except AnnotationError as exc:
             raise UserError(str(exc)) from None
 
+    def frame_labels(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Affordance labels of the open recording's annotated frames: frame -> (static uv, gripper uv)."""
+        from hulc2_app.annotate.labels import extract_recording
+
+        labels = extract_recording(self.opened, self.store, self._probe_env())
+        return {f: (labels.static_uv[i], labels.gripper_uv[i]) for i, f in enumerate(labels.frame)}
+
     def annotations(self) -> list[Window]:
         return self.store.windows(self.opened.recording_id)
 

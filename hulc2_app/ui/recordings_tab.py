@@ -45,6 +45,7 @@ class RecordingsTab:
         delete.on_click(lambda event: self._delete(event.client))
         self._task: str | None = None
         self._windows: dict[str, int] = {}
+        self._labels: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for key, step in (("K", 1), ("J", -1)):
             server.gui.add_command(f"Frame {'+' if step > 0 else '-'}1", hotkey=key).on_trigger(
                 lambda event, s=step: self._step_frame(s))
@@ -104,8 +105,13 @@ class RecordingsTab:
         except UserError as exc:
             notify_error(client, exc)
             return
-        self.static_image.image = frame["rgb_static"]
-        self.gripper_image.image = frame["rgb_gripper"]
+        static, gripper = frame["rgb_static"], frame["rgb_gripper"]
+        label = self._labels.get(int(self.frame.value))
+        if label is not None:  # the affordance label of this frame: where the gripper will close
+            static = mark(static, label[0])
+            gripper = mark(gripper, label[1])
+        self.static_image.image = static
+        self.gripper_image.image = gripper
 
     def _step_frame(self, step: int) -> None:
         self.frame.value = int(np.clip(self.frame.value + step, 0, self.frame.max))
@@ -187,6 +193,7 @@ class RecordingsTab:
 
     def _refresh_annotations(self, select: int | None = None) -> None:
         windows = self.controller.annotations()
+        self._labels = self.controller.frame_labels()
         self._windows = {f"#{w.id} {w.start_frame}-{w.end_frame}: {w.text[:40]}": w.id for w in windows}
         self.existing.options = tuple(self._windows) or ("(none)",)
         if select is not None:
@@ -199,3 +206,18 @@ class RecordingsTab:
             + (" · recovered" if recording.summary.recovered else "")
         )
         self.coverage.value = float(min(100.0, 100.0 * cov["windows_per_frame"] / CALVIN_TARGET))
+
+
+def mark(image: np.ndarray, uv: np.ndarray, radius: int = 4) -> np.ndarray:
+    """A copy of the image with a yellow cross-hair at pixel uv (nothing if uv is NaN or outside)."""
+    if not np.all(np.isfinite(uv)):
+        return image
+    u, v = int(uv[0]), int(uv[1])
+    h, w = image.shape[:2]
+    if not (0 <= u < w and 0 <= v < h):
+        return image
+    out = image.copy()
+    color = np.array([255, 230, 0], np.uint8)
+    out[max(v - radius, 0):v + radius + 1, u] = color
+    out[v, max(u - radius, 0):u + radius + 1] = color
+    return out

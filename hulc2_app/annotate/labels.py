@@ -1,0 +1,173 @@
+"""Affordance labels from play data (HULC++): where the gripper closed on something, seen beforehand.
+
+Walking a recording in order: when the gripper command goes from open to closed and the finger pads
+touch something within the next few frames (a grasp), or when a closed gripper first touches
+something ("mask on close": pressing a button, pushing a block or a handle), the TCP's world point at
+that moment labels the frames before it (at most `horizon`, never before the gripper last opened):
+its static-camera pixel and depth, and its pixel in each frame's gripper camera. Only frames inside
+language-annotated windows are kept, each with its window's instruction.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.record.reader import Recording
+from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.tasks.symbolic import fingers_in_contact
+
+DEFAULT_HORIZON = 30  # frames: 2 s at 15 Hz, as the reference's 60 frames at 30 Hz
+CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the close command
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """A moment the gripper closed on (or pressed) something, and where."""
+
+    frame: int
+    point: np.ndarray  # TCP world position then
+    kind: str  # "grasp" or "press"
+    since: int  # first frame that may be labelled by it (after the last opening)
+
+
+@dataclass
+class LabelSet:
+    """Labelled frames, one row per (frame, window) pair."""
+
+    recording_id: list[str] = field(default_factory=list)
+    frame: list[int] = field(default_factory=list)
+    window_id: list[int] = field(default_factory=list)
+    text: list[str] = field(default_factory=list)
+    task: list[str] = field(default_factory=list)
+    static_uv: list[np.ndarray] = field(default_factory=list)
+    static_depth: list[float] = field(default_factory=list)
+    gripper_uv: list[np.ndarray] = field(default_factory=list)  # NaN where the point is out of view
+    world: list[np.ndarray] = field(default_factory=list)
+    interaction_frame: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        np.savez_compressed(
+            path,
+            recording_id=np.array(self.recording_id), frame=np.array(self.frame, dtype=np.int64),
+            window_id=np.array(self.window_id, dtype=np.int64), text=np.array(self.text), task=np.array(self.task),
+            static_uv=np.array(self.static_uv, dtype=np.float32).reshape(-1, 2),
+            static_depth=np.array(self.static_depth, dtype=np.float32),
+            gripper_uv=np.array(self.gripper_uv, dtype=np.float32).reshape(-1, 2),
+            world=np.array(self.world, dtype=np.float32).reshape(-1, 3),
+            interaction_frame=np.array(self.interaction_frame, dtype=np.int64),
+        )
+        return path
+
+    def stats(self) -> dict:
+        per_task: dict[str, dict] = {}
+        for task, window in zip(self.task, self.window_id, strict=True):
+            entry = per_task.setdefault(task or "(none)", {"frames": 0, "windows": set()})
+            entry["frames"] += 1
+            entry["windows"].add(window)
+        return {
+            "labelled_frames": len(self),
+            "windows": len(set(self.window_id)),
+            "per_task": {k: {"frames": v["frames"], "windows": len(v["windows"])} for k, v in sorted(per_task.items())},
+        }
+
+
+def static_calibration(recording: Recording) -> CameraCalibration:
+    cam = recording.cameras["static"]
+    return CameraCalibration(cam["name"], cam["width"], cam["height"], cam["fovy_deg"], np.array(cam["cam_to_world"]))
+
+
+def find_interactions(frames: list[dict], env: PlayTableEnv) -> Iterator[Interaction]:
+    """Grasps and presses in a recording's frames (no images needed), in order."""
+    last_open = 0
+    waiting_for_touch = False  # closed on nothing: the first touch later is a press or a push
+    previous = 1.0
+    for k, frame in enumerate(frames):
+        gripper = float(frame["rel"][6])
+        if gripper > 0:
+            if previous <= 0:
+                last_open = k
+            waiting_for_touch = False
+        elif previous > 0:  # open -> closed: a grasp if the fingers meet something while closing
+            if _touches_while_closing(frames, k, env):
+                yield Interaction(k, frames[k]["robot_obs"][:3].copy(), "grasp", last_open)
+            else:
+                waiting_for_touch = True
+        elif waiting_for_touch:
+            env.set_state(frame["state"])
+            if fingers_in_contact(env):
+                yield Interaction(k, frame["robot_obs"][:3].copy(), "press", last_open)
+                waiting_for_touch = False
+        previous = gripper
+
+
+def _touches_while_closing(frames: list[dict], k: int, env: PlayTableEnv) -> bool:
+    for j in range(k, min(k + CONTACT_WAIT, len(frames))):
+        if frames[j]["rel"][6] > 0:
+            return False
+        env.set_state(frames[j]["state"])
+        if fingers_in_contact(env):
+            return True
+    return False
+
+
+def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTableEnv,
+                      horizon: int = DEFAULT_HORIZON, out: LabelSet | None = None) -> LabelSet:
+    """Labels of one recording's annotated frames."""
+    out = out if out is not None else LabelSet()
+    windows = store.windows(recording.recording_id)
+    if not windows:
+        return out
+    frames = list(recording.iter_frames(images=False))
+    static = static_calibration(recording)
+    for interaction in find_interactions(frames, env):
+        first = max(interaction.since, interaction.frame - horizon)
+        u, v, depth = static.project(interaction.point)
+        for f in range(first, interaction.frame):
+            covering = [w for w in windows if w.start_frame <= f <= w.end_frame]
+            if not covering:
+                continue
+            env.set_state(frames[f]["state"])
+            cal = env.camera_calibrations()["gripper"]
+            gu, gv, gdepth = cal.project(interaction.point)
+            visible = gdepth > 0 and 0 <= gu < cal.width and 0 <= gv < cal.height
+            for w in covering:
+                out.recording_id.append(recording.recording_id)
+                out.frame.append(f)
+                out.window_id.append(w.id)
+                out.text.append(w.text)
+                out.task.append(w.task or "")
+                out.static_uv.append(np.array([u, v]))
+                out.static_depth.append(float(depth))
+                out.gripper_uv.append(np.array([gu, gv]) if visible else np.array([np.nan, np.nan]))
+                out.world.append(interaction.point)
+                out.interaction_frame.append(interaction.frame)
+    return out
+
+
+def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON) -> LabelSet:
+    """Labels of every annotated recording in the folder."""
+    from hulc2_app.config import SimConfig
+
+    env = PlayTableEnv(SimConfig(render=False))
+    labels = LabelSet()
+    for recording_id, info in store.recordings().items():
+        if not Path(info["path"]).exists() or not store.windows(recording_id):
+            continue
+        with Recording(info["path"]) as recording:
+            extract_recording(recording, store, env, horizon, labels)
+    return labels
+
+
+def stats_json(labels: LabelSet) -> str:
+    return json.dumps(labels.stats(), indent=2)

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from hulc2_app.annotate.labels import extract_all, find_interactions
+from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.record.reader import Recording
+from hulc2_app.record.session import EnvRecording
+from hulc2_app.tasks.catalog import get_task
+from hulc2_app.tasks.expert import run_task
+from hulc2_app.tasks.start_states import sample_start
+
+
+@pytest.fixture(scope="module")
+def recorded(render_env, tmp_path_factory):
+    """A recording of lifting the red block, then pressing the red button; each task's window annotated."""
+    folder = tmp_path_factory.mktemp("labels")
+    env = render_env
+    lift, press = get_task("lift_red_block_table"), get_task("turn_on_red_light")
+    scene = sample_start(lift, np.random.default_rng(3))
+    scene.lights["red"] = False
+    session = EnvRecording(env, folder, source="scripted")
+    session.start(env.reset(scene=scene))
+    block_start = env.block_pose("red")[0]
+    spans = []
+    for task in (lift, get_task("place_in_container"), press):
+        start = session.recorder.frames
+        assert run_task(env, task, on_step=session.step).success
+        spans.append((task, start, session.recorder.frames - 1))
+    path = session.close()
+    store = AnnotationStore(folder / "annotations.sqlite3")
+    with Recording(path) as rec:
+        store.register_recording(rec.recording_id, path, len(rec), rec.control_hz)
+        for task, start, end in (spans[0], spans[2]):
+            store.add(rec.recording_id, start, end, task.train[0], task=task.name, source="auto")
+    return folder, store, path, block_start, spans, env
+
+
+def test_grasp_and_press_are_found(recorded, physics_env):
+    _, _, path, block_start, spans, _ = recorded
+    with Recording(path) as rec:
+        frames = list(rec.iter_frames(images=False))
+    found = list(find_interactions(frames, physics_env))
+    kinds = [i.kind for i in found]
+    assert "grasp" in kinds and "press" in kinds
+    grasp = next(i for i in found if i.kind == "grasp")
+    assert spans[0][1] <= grasp.frame <= spans[0][2]
+    assert np.linalg.norm(grasp.point[:2] - block_start[:2]) < 0.02, "the grasp point is the block"
+    press = next(i for i in found if i.kind == "press")
+    assert spans[2][1] <= press.frame <= spans[2][2]
+    assert np.linalg.norm(press.point[:2] - [0.40, 0.37]) < 0.02, "the press point is the red button"
+
+
+def test_labels_point_at_the_object_in_both_cameras_inside_annotated_windows(recorded):
+    folder, store, path, block_start, spans, env = recorded
+    labels = extract_all(folder, store, horizon=30)
+    stats = labels.stats()
+    assert set(stats["per_task"]) == {"lift_red_block_table", "turn_on_red_light"}
+    with Recording(path) as rec:
+        from hulc2_app.annotate.labels import static_calibration
+
+        static = static_calibration(rec)
+    block_uv = static.project(block_start)[:2]
+    for i in range(len(labels)):
+        task, frame = labels.task[i], labels.frame[i]
+        span = spans[0] if task == "lift_red_block_table" else spans[2]
+        assert span[1] <= frame <= span[2] and frame < labels.interaction_frame[i] <= frame + 30
+        assert labels.static_depth[i] > 0.5
+        if task == "lift_red_block_table":
+            assert np.linalg.norm(labels.static_uv[i] - block_uv) < 4.0
+    # Right before the grasp the point is in the gripper camera's view, near the image centre.
+    last = max(i for i in range(len(labels)) if labels.task[i] == "lift_red_block_table")
+    assert np.all(np.isfinite(labels.gripper_uv[last]))
+    assert np.linalg.norm(labels.gripper_uv[last] - [42, 42]) < 30
+    saved = np.load(labels.save(folder / "labels.npz"))
+    assert saved["static_uv"].shape == (len(labels), 2) and saved["text"][0] in (spans[0][0].train[0], spans[2][0].train[0])
+
+
+def test_recordings_tab_marks_a_labelled_frame():
+    from hulc2_app.ui.recordings_tab import mark
+
+    image = np.zeros((20, 20, 3), np.uint8)
+    marked = mark(image, np.array([5.5, 9.2]))
+    assert tuple(marked[9, 5]) == (255, 230, 0) and marked[9, 9].any() and not image.any()
+    assert mark(image, np.array([np.nan, np.nan])) is image and mark(image, np.array([40.0, 3.0])) is image
