@@ -189,6 +189,63 @@ def _labels(args: argparse.Namespace) -> dict:
     return {"saved": out, **labels.stats()}
 
 
+def _train(args: argparse.Namespace) -> dict:
+    import time
+
+    from hulc2_app.affordance.dataset import load_data
+    from hulc2_app.affordance.model import AffordanceConfig
+    from hulc2_app.affordance.train import TrainConfig, train
+    from hulc2_app.annotate.auto import scan
+    from hulc2_app.annotate.labels import extract_all
+    from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
+
+    if not os.path.isdir(args.recordings):
+        raise UsageError(f"no recordings folder at {args.recordings}")
+    if not 0 < args.data_fraction <= 1:
+        raise UsageError("--data-fraction must be in (0, 1]")
+    if args.epochs < 1 or (args.minutes is not None and args.minutes <= 0):
+        raise UsageError("--epochs must be at least 1 and --minutes positive")
+    if args.size % 32:
+        raise UsageError("--size must be a multiple of 32")
+    store = _store(args.recordings)
+    scan(args.recordings, store)
+    labels = extract_all(args.recordings, store)
+    model = AffordanceConfig(image_size=args.size, width=args.width,
+                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),))
+    if not 0 < args.val_fraction < 1:
+        raise UsageError("--val-fraction must be in (0, 1)")
+    config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
+                         val_fraction=args.val_fraction, seed=args.seed, model=model)
+    try:
+        data = load_data(labels, store, os.path.join(args.recordings, ".cache"), args.size,
+                         val_fraction=args.val_fraction, data_fraction=args.data_fraction, seed=args.seed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    encoder = SentenceEncoder(DEFAULT_MODEL)
+    texts = sorted(set(data.train.text) | set(data.val.text))
+    embeddings = dict(zip(texts, encoder.encode(texts), strict=True))
+    out = args.out or os.path.join("models", f"affordance-{time.strftime('%Y%m%d-%H%M%S')}")
+    best = train(data, embeddings, out, config, DEFAULT_MODEL, log=sys.stderr if args.json else sys.stdout)
+    return {"checkpoint": out, "train_samples": len(data.train), "val_samples": len(data.val), "best": best}
+
+
+def _predict(args: argparse.Namespace) -> dict:
+    from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
+    from hulc2_app.annotate.labels import static_calibration
+    from hulc2_app.record.reader import Recording
+    from hulc2_app.record.recorder import RecordingError
+
+    try:
+        predictor = AffordancePredictor(args.checkpoint)
+        with Recording(args.recording) as recording:
+            frame = recording.frame(args.frame)
+            calibration = static_calibration(recording)
+        prediction = predictor.predict(frame["rgb_static"], args.text, calibration)
+    except (CheckpointError, RecordingError, IndexError, ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from None
+    return {"frame": args.frame, "text": args.text, **prediction.to_dict()}
+
+
 def _serve(args: argparse.Namespace) -> dict | None:
     import ipaddress
     import socket
@@ -271,6 +328,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--recordings", default="recordings")
     p.add_argument("--horizon", type=int, default=30, help="frames labelled before each interaction (2 s)")
     p.add_argument("--out", help="output .npz (default: <recordings>/affordance_labels.npz)")
+    p = add("train", "train a model from the recordings (affordance)")
+    p.add_argument("what", choices=("affordance",))
+    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--minutes", type=float, help="stop after the epoch that passes this wall-clock budget")
+    p.add_argument("--data-fraction", type=float, default=1.0, help="share of training windows to use")
+    p.add_argument("--val-fraction", type=float, default=0.2,
+                   help="windows starting in this last share of each recording validate")
+    p.add_argument("--size", type=int, default=128, help="input image size (multiple of 32)")
+    p.add_argument("--width", type=int, default=32, help="channels of the first encoder stage")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--seed", type=int, default=0)
+    p = add("predict", "run a trained model on a recorded frame (affordance)")
+    p.add_argument("what", choices=("affordance",))
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--recording", required=True)
+    p.add_argument("--frame", type=int, required=True)
+    p.add_argument("--text", required=True)
     p = add("cache", "build the training cache (numpy memmaps) of every recording")
     p.add_argument("action", choices=("build",))
     p.add_argument("--recordings", default="recordings")
@@ -282,6 +358,7 @@ def _parser() -> argparse.ArgumentParser:
 _COMMANDS = {
     "serve": _serve, "tasks": _tasks, "expert": _expert, "chains": _chains, "play": _play, "collect": _collect,
     "info": _info, "recover": _recover, "annotate": _annotate, "cache": _cache, "labels": _labels,
+    "train": _train, "predict": _predict,
 }
 
 

@@ -1,0 +1,86 @@
+"""Affordance training samples: labelled static frames (from the dataset cache), instruction embeddings,
+label pixel and depth. Split by time: windows starting in the last part of each recording validate.
+
+Validation samples use the task's held-out evaluation paraphrase, so the reported errors are for
+instructions the model never saw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hulc2_app.annotate.labels import LabelSet
+from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.record.cache import CacheConfig, CachedRecording, build_cache
+
+STATIC_PIXELS = 200  # labels are in the 200x200 static image
+
+
+@dataclass
+class Samples:
+    """Indices into cached recordings, with targets and the text of each sample."""
+
+    recording: np.ndarray  # index into caches
+    frame: np.ndarray
+    uv: np.ndarray  # label pixel in the 200x200 image
+    depth: np.ndarray  # metres
+    text: list[str]
+    window: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def subset(self, index: np.ndarray) -> Samples:
+        return Samples(self.recording[index], self.frame[index], self.uv[index], self.depth[index],
+                       [self.text[i] for i in index], self.window[index])
+
+
+@dataclass
+class AffordanceData:
+    caches: list[CachedRecording]
+    train: Samples
+    val: Samples
+    image_size: int
+
+    def images(self, samples: Samples, index: np.ndarray) -> np.ndarray:
+        """(len(index), S, S, 3) uint8 static frames, gathered from the memmaps."""
+        out = np.empty((len(index), self.image_size, self.image_size, 3), np.uint8)
+        for row, i in enumerate(index):
+            out[row] = self.caches[samples.recording[i]]["rgb_static"][samples.frame[i]]
+        return out
+
+
+def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, image_size: int,
+              val_fraction: float = 0.2, data_fraction: float = 1.0, seed: int = 0) -> AffordanceData:
+    """Samples of every labelled frame, split by time per recording; data_fraction thins training windows."""
+    from hulc2_app.tasks.catalog import TASKS
+
+    if len(labels) == 0:
+        raise ValueError("no affordance labels: annotate recordings (`annotate auto`) and run `labels extract`")
+    recordings = store.recordings()
+    ids = sorted(set(labels.recording_id))
+    caches = [build_cache(recordings[r]["path"], cache_root, CacheConfig(static_size=image_size)) for r in ids]
+    frames_of = {r: recordings[r]["frames"] for r in ids}
+    starts = {w.id: w.start_frame for w in store.windows()}
+    rec = np.array([ids.index(r) for r in labels.recording_id])
+    window = np.array(labels.window_id)
+    is_val = np.array([starts.get(w, 0) >= (1 - val_fraction) * frames_of[r]
+                       for w, r in zip(labels.window_id, labels.recording_id, strict=True)])
+    texts = []
+    for text, task, val in zip(labels.text, labels.task, is_val, strict=True):
+        texts.append(TASKS[task].eval[0] if val and task in TASKS else text)
+    everything = Samples(rec, np.array(labels.frame), np.array(labels.static_uv, np.float32).reshape(-1, 2),
+                         np.array(labels.static_depth, np.float32), texts, window)
+    train_idx = np.flatnonzero(~is_val)
+    if data_fraction < 1.0:
+        rng = np.random.default_rng(seed)
+        train_windows = np.unique(window[train_idx])
+        keep = rng.choice(train_windows, size=max(1, int(round(data_fraction * len(train_windows)))), replace=False)
+        train_idx = train_idx[np.isin(window[train_idx], keep)]
+    val_idx = np.flatnonzero(is_val)
+    if len(train_idx) == 0 or len(val_idx) == 0:
+        raise ValueError("need labelled windows in both the first and the last part of the recordings; record more")
+    return AffordanceData(caches, everything.subset(train_idx), everything.subset(val_idx), image_size)

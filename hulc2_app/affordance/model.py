@@ -1,0 +1,143 @@
+"""AffordanceNet: ResNet-18-style encoder (from scratch), U-Net decoder conditioned on language in its
+first three blocks (LingUNet-style), a per-pixel logit head and a Gaussian depth head (REFERENCE.md).
+
+No torchvision: the small conv nets are written here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class AffordanceConfig:
+    """Model sizes; the defaults are the reference's, at 128x128 input for a CPU."""
+
+    image_size: int = 128
+    width: int = 32  # channels of the first stage (ResNet-18 has 64; half of it fits a CPU budget)
+    language_dim: int = 384  # sentence encoder output
+    language_hidden: int = 1024
+    decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 16)  # the reference's (512, ..., 32) at width 64
+    conditioned_blocks: int = 3
+    depth_hidden: int = 256
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = F.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return F.relu(out + (x if self.down is None else self.down(x)))
+
+
+class ResNet18Encoder(nn.Module):
+    """ResNet-18 layout (width w: w, w, 2w, 4w, 8w channels); returns the stem and the four stages."""
+
+    def __init__(self, width: int = 64) -> None:
+        super().__init__()
+        w = width
+        self.channels = (w, w, 2 * w, 4 * w, 8 * w)
+        self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True))
+        self.pool = nn.MaxPool2d(3, 2, 1)
+        self.layers = nn.ModuleList([
+            nn.Sequential(BasicBlock(w, w), BasicBlock(w, w)),
+            nn.Sequential(BasicBlock(w, 2 * w, 2), BasicBlock(2 * w, 2 * w)),
+            nn.Sequential(BasicBlock(2 * w, 4 * w, 2), BasicBlock(4 * w, 4 * w)),
+            nn.Sequential(BasicBlock(4 * w, 8 * w, 2), BasicBlock(8 * w, 8 * w)),
+        ])
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        stem = self.stem(x)  # 64 @ H/2
+        out = [stem]
+        h = self.pool(stem)
+        for layer in self.layers:  # 64 @ H/4, 128 @ H/8, 256 @ H/16, 512 @ H/32
+            h = layer(h)
+            out.append(h)
+        return out
+
+
+class UpBlock(nn.Module):
+    """Upsample, concatenate the skip, two conv3x3 + BN + ReLU."""
+
+    def __init__(self, cin: int, cskip: int, cout: int) -> None:
+        super().__init__()
+        self.convs = nn.Sequential(
+            nn.Conv2d(cin + cskip, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+            nn.Conv2d(cout, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+        )
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor | None) -> torch.Tensor:
+        size = skip.shape[-2:] if skip is not None else (x.shape[-2] * 2, x.shape[-1] * 2)
+        x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+        if skip is not None:
+            x = torch.cat([x, skip], dim=1)
+        return self.convs(x)
+
+
+class AffordanceNet(nn.Module):
+    """(image B,3,H,W in [0,1], language B,384) -> (logits B,H,W, depth mu B, depth log sigma B)."""
+
+    MEAN = (0.485, 0.456, 0.406)  # ImageNet normalisation, as the reference
+    STD = (0.229, 0.224, 0.225)
+
+    def __init__(self, config: AffordanceConfig = AffordanceConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = ResNet18Encoder(config.width)
+        self.language = nn.Linear(config.language_dim, config.language_hidden)
+        c = self.encoder.channels
+        skips = (c[3], c[2], c[1], c[0], 0)  # layer3, layer2, layer1, stem, none (full resolution)
+        cin = c[4]
+        self.up = nn.ModuleList()
+        for cout, cskip in zip(config.decoder_channels, skips, strict=True):
+            self.up.append(UpBlock(cin, cskip, cout))
+            cin = cout
+        self.film = nn.ModuleList(
+            [nn.Linear(config.language_hidden, c) for c in config.decoder_channels[: config.conditioned_blocks]])
+        self.head = nn.Conv2d(cin, 1, 3, 1, 1)
+        bottleneck = c[4] * (config.image_size // 32) ** 2
+        self.depth1 = nn.Linear(bottleneck + config.language_hidden, config.depth_hidden)
+        self.depth2 = nn.Linear(config.depth_hidden + config.language_hidden, 2)
+        self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, image: torch.Tensor, language: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        features = self.encoder((image - self.mean) / self.std)
+        stem, l1, l2, l3, l4 = features
+        lang = F.relu(self.language(language))
+        x = l4
+        for i, (block, skip) in enumerate(zip(self.up, (l3, l2, l1, stem, None), strict=True)):
+            x = block(x, skip)
+            if i < len(self.film):  # language multiplies the features, tiled over H x W
+                x = x * self.film[i](lang)[:, :, None, None]
+        logits = self.head(x).squeeze(1)
+        h = F.relu(self.depth1(torch.cat([l4.flatten(1), lang], dim=1)))
+        mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)
+        return logits, mu, log_sigma.clamp(-6.0, 3.0)
+
+
+def affordance_loss(logits: torch.Tensor, mu: torch.Tensor, log_sigma: torch.Tensor, target_uv: torch.Tensor,
+                    target_depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """0.1 x softmax cross-entropy at the label pixel + 0.9 x Gaussian NLL of the (normalised) depth."""
+    b, h, w = logits.shape
+    u = target_uv[:, 0].long().clamp(0, w - 1)
+    v = target_uv[:, 1].long().clamp(0, h - 1)
+    heat = F.cross_entropy(logits.reshape(b, -1), v * w + u)
+    depth = F.gaussian_nll_loss(mu, target_depth, torch.exp(2 * log_sigma))
+    return 0.1 * heat + 0.9 * depth, heat, depth

@@ -1,0 +1,85 @@
+"""Using a trained affordance model: heatmap, pixel, depth +- sigma and the 3D point for an instruction."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from hulc2_app.affordance.dataset import STATIC_PIXELS
+from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
+from hulc2_app.affordance.train import FORMAT_VERSION
+from hulc2_app.sim.cameras import CameraCalibration
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint folder that cannot be used; the message says why."""
+
+
+@dataclass
+class Prediction:
+    heatmap: np.ndarray  # (200, 200) probabilities summing to 1
+    pixel: np.ndarray  # (u, v) in the 200x200 static image
+    depth: float  # metres along the static camera's axis
+    sigma: float
+    world: np.ndarray  # deprojected 3D point
+
+    def to_dict(self) -> dict:
+        return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist()}
+
+
+class AffordancePredictor:
+    """A checkpoint from `train affordance`, with its sentence encoder."""
+
+    def __init__(self, checkpoint: str | Path, encoder=None) -> None:
+        folder = Path(checkpoint)
+        if folder.is_file():
+            folder = folder.parent
+        config_path, weights = folder / "config.json", folder / "model.pt"
+        if not config_path.is_file() or not weights.is_file():
+            raise CheckpointError(f"{folder} is not an affordance checkpoint (needs config.json and model.pt)")
+        meta = json.loads(config_path.read_text())
+        if meta.get("kind") != "affordance" or meta.get("format_version") != FORMAT_VERSION:
+            raise CheckpointError(
+                f"{folder} was written by another version (format {meta.get('format_version')!r}, "
+                f"this app reads {FORMAT_VERSION}); retrain it with `hulc2-app train affordance`"
+            )
+        model_config = meta["model"]
+        model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
+        self.meta = meta
+        self.model = AffordanceNet(AffordanceConfig(**model_config))
+        try:
+            self.model.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        except (RuntimeError, ValueError) as exc:
+            raise CheckpointError(f"{weights} does not match its config ({exc}); retrain it") from None
+        self.model.eval()
+        if encoder is None:
+            from hulc2_app.language import SentenceEncoder
+
+            encoder = SentenceEncoder(meta["language_model"])
+        self.encoder = encoder
+
+    @torch.no_grad()
+    def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
+        """Where in the 200x200 static image the instruction's object is, how deep, and in 3D."""
+        text = " ".join(str(text).split())
+        if not text:
+            raise ValueError("the instruction is empty")
+        size = self.model.config.image_size
+        image = torch.from_numpy(np.array(rgb_static)).permute(2, 0, 1)[None].float() / 255.0
+        image = F.interpolate(image, size=(size, size), mode="bilinear", align_corners=False)
+        language = torch.from_numpy(self.encoder.encode([text]))
+        logits, mu, log_sigma = self.model(image, language)
+        heat = F.interpolate(logits[:, None], size=(STATIC_PIXELS, STATIC_PIXELS), mode="bilinear",
+                             align_corners=False)[0, 0]
+        heat = torch.softmax(heat.flatten(), 0).reshape(STATIC_PIXELS, STATIC_PIXELS).numpy()
+        v, u = np.unravel_index(int(np.argmax(heat)), heat.shape)
+        pixel = np.array([u + 0.5, v + 0.5])
+        depth = float(mu[0]) * self.meta["depth_std"] + self.meta["depth_mean"]
+        sigma = float(torch.exp(log_sigma[0])) * self.meta["depth_std"]
+        world = calibration.deproject(pixel[0], pixel[1], depth)
+        return Prediction(heat, pixel, depth, sigma, np.asarray(world))
