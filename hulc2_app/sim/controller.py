@@ -8,7 +8,6 @@ command and integrates the velocity over the control period; position actuators 
 from __future__ import annotations
 
 import mink
-import mujoco
 import numpy as np
 
 from hulc2_app.config import IKConfig
@@ -86,7 +85,3 @@ class IKController:
         site = self.model.site("tcp").id
         return data.site_xpos[site].copy(), data.site_xmat[site].reshape(3, 3).copy()
 
-
-def _check_model(model: mujoco.MjModel) -> None:  # pragma: no cover - guards scene edits
-    for name in ARM_JOINTS:
-        model.joint(name)

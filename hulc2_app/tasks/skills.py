@@ -6,21 +6,18 @@ resets. Noise (play) jitters the waypoints a few millimetres; it never moves a g
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.rotations import wrap_angle, yaw_of
-from hulc2_app.tasks.symbolic import snapshot
+from hulc2_app.tasks.symbolic import snapshot, symbolic
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, YAW_PREFERRED, Waypoint, unwrap_yaw
 
 SAFE_Z = 0.22  # transit height: a held block clears the door knob and the cabinet
 OPEN, CLOSED = 1.0, -1.0
-
-Skill = Callable[..., Iterator[Waypoint]]
-
 
 class SkillError(RuntimeError):
     """The skill cannot run in this state (its task's preconditions do not hold)."""
@@ -43,10 +40,9 @@ def _jitter(rng: np.random.Generator | None, scale: float) -> np.ndarray:
     return np.append(rng.normal(0.0, scale, 2), 0.0)
 
 
-def rise(env: PlayTableEnv, gripper: float, yaw: float | None = None) -> Iterator[Waypoint]:
+def rise(env: PlayTableEnv, gripper: float) -> Iterator[Waypoint]:
     """Straight up to the safe height from wherever the TCP is."""
     tcp = env.tcp_pose()[0]
-    yaw = _hand_yaw(env) if yaw is None else yaw
     if tcp[2] < SAFE_Z - 0.03:
         yield Waypoint([tcp[0], tcp[1], SAFE_Z], _clamp_yaw(_hand_yaw(env)), gripper, tolerance=0.03)
 
@@ -121,8 +117,6 @@ def stack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None
     block = held_block(env)
     yield from rise(env, CLOSED)
     snap = snapshot(env)
-    from hulc2_app.tasks.symbolic import symbolic
-
     state = symbolic(snap)
     bases = [b for b in layout.BLOCKS if b != block and state.location[b] == "table" and state.clear(b)]
     if not bases:
@@ -136,8 +130,6 @@ def stack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None
 
 def unstack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Take the top block off a stack and set it down on free table."""
-    from hulc2_app.tasks.symbolic import symbolic
-
     state = symbolic(snapshot(env))
     if not state.stacked_on:
         raise SkillError("no stacked blocks to unstack")

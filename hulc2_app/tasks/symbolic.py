@@ -183,17 +183,23 @@ def symbolic(snap: Snapshot) -> SymbolicState:
         below = [s[len("block:"):] for s in snap.supports(b) if s.startswith("block:")]
         if location[b] == "block" and len(below) == 1:
             stacked[b] = below[0]
+    return _state(snap.drawer, snap.slider, snap.lights, location, stacked, snap.held(), snap.block_pos)
+
+
+def _state(drawer: float, slider: float, lights: dict[str, bool], location: dict[str, str],
+           stacked: dict[str, str], held: str | None, block_pos: dict[str, np.ndarray]) -> SymbolicState:
+    """The symbolic state from its facts; push corridors are computed from the block positions."""
     room = {
-        b: {d: location[b] == "table" and b not in stacked.values() and push_room(snap.block_pos, b, d) for d in (1, -1)}
+        b: {d: location[b] == "table" and b not in stacked.values() and push_room(block_pos, b, d) for d in (1, -1)}
         for b in layout.BLOCKS
     }
     return SymbolicState(
-        drawer_open=snap.drawer > ORACLE.drawer_open_above,
-        slider_left=snap.slider > ORACLE.slider_left_above,
-        lights=dict(snap.lights),
+        drawer_open=drawer > ORACLE.drawer_open_above,
+        slider_left=slider > ORACLE.slider_left_above,
+        lights=dict(lights),
         location=location,
         stacked_on=stacked,
-        held=snap.held(),
+        held=held,
         room=room,
     )
 
@@ -285,16 +291,4 @@ def symbolic_from_layout(scene: layout.SceneLayout) -> SymbolicState:
         location[scene.stack[0]] = "block"
         stacked[scene.stack[0]] = scene.stack[1]
     pos = {b: np.array(p[:3]) for b, p in scene.blocks.items()}
-    room = {
-        b: {d: location[b] == "table" and b not in stacked.values() and push_room(pos, b, d) for d in (1, -1)}
-        for b in layout.BLOCKS
-    }
-    return SymbolicState(
-        drawer_open=scene.drawer > ORACLE.drawer_open_above,
-        slider_left=scene.slider > ORACLE.slider_left_above,
-        lights=dict(scene.lights),
-        location=location,
-        stacked_on=stacked,
-        held=scene.held,
-        room=room,
-    )
+    return _state(scene.drawer, scene.slider, scene.lights, location, stacked, scene.held, pos)
