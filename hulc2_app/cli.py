@@ -370,10 +370,11 @@ def _print_human(result: dict) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["serve", *argv]  # serve is the default command: `hulc2-app --port 9000`
     args = _parser().parse_args(argv)
-    command = args.command or "serve"
-    if args.command is None:
-        args = _parser().parse_args(["serve", *(argv or [])])
+    command = args.command
     try:
         result = _COMMANDS[command](args)
     except UsageError as exc:

@@ -28,3 +28,10 @@ def test_bad_input_is_a_clear_error_not_a_traceback():
         out = _cli(*args)
         assert out.returncode == 2
         assert "Traceback" not in out.stderr and out.stderr.startswith("hulc2-app")
+
+
+def test_serve_is_the_default_command_and_refuses_remote_hosts_without_the_flag():
+    out = _cli("--host", "8.8.8.8", "--headless")
+    assert out.returncode == 2 and "--allow-remote" in out.stderr
+    out = _cli("--help")
+    assert out.returncode == 0 and "serve" in out.stdout
