@@ -122,13 +122,15 @@ def _touches_while_closing(frames: list[dict], k: int, env: PlayTableEnv) -> boo
 
 
 def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTableEnv,
-                      horizon: int = DEFAULT_HORIZON, out: LabelSet | None = None) -> LabelSet:
-    """Labels of one recording's annotated frames."""
+                      horizon: int = DEFAULT_HORIZON, out: LabelSet | None = None,
+                      frames: list[dict] | None = None) -> LabelSet:
+    """Labels of one recording's annotated frames (frames: its image-less frames, if already read)."""
     out = out if out is not None else LabelSet()
     windows = store.windows(recording.recording_id)
     if not windows:
         return out
-    frames = list(recording.iter_frames(images=False))
+    if frames is None:
+        frames = list(recording.iter_frames(images=False))
     static = static_calibration(recording)
     for interaction in find_interactions(frames, env):
         first = max(interaction.since, interaction.frame - horizon)

@@ -58,7 +58,7 @@ class AppController:
         self.lock_top_down = True
         self.loop.add_listener(self._record_step)
         self._open: Recording | None = None
-        self._open_states: np.ndarray | None = None
+        self._open_frames: list[dict] | None = None
 
     def start(self) -> None:
         self.loop.start()
@@ -185,7 +185,7 @@ class AppController:
             raise UserError(str(exc)) from None
         if self._open is not None:
             self._open.close()
-        self._open, self._open_states = recording, None
+        self._open, self._open_frames = recording, None
         self.store.register_recording(recording.recording_id, path, len(recording), recording.control_hz)
         return recording
 
@@ -253,7 +253,9 @@ class AppController:
         """Affordance labels of the open recording's annotated frames: frame -> (static uv, gripper uv)."""
         from hulc2_app.annotate.labels import extract_recording
 
-        labels = extract_recording(self.opened, self.store, self._probe_env())
+        if self._open_frames is None:  # read once per opened recording: long ones take seconds
+            self._open_frames = list(self.opened.iter_frames(images=False))
+        labels = extract_recording(self.opened, self.store, self._probe_env(), frames=self._open_frames)
         return {f: (labels.static_uv[i], labels.gripper_uv[i]) for i, f in enumerate(labels.frame)}
 
     def annotations(self) -> list[Window]:
