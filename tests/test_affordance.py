@@ -79,3 +79,15 @@ def test_a_checkpoint_from_another_version_is_refused(tmp_path):
     (tmp_path / "model.pt").write_bytes(b"")
     with pytest.raises(CheckpointError, match="another version"):
         AffordancePredictor(tmp_path, encoder=object())
+
+
+def test_random_shift_moves_the_label_with_the_image():
+    from hulc2_app.affordance.train import random_shift
+
+    image = torch.zeros(4, 3, 32, 32)
+    uv = torch.tensor([[10.0, 12.0]] * 4)
+    image[:, :, 12, 10] = 1.0
+    shifted, moved = random_shift(image, uv, 4, np.random.default_rng(0))
+    for i in range(4):
+        u, v = moved[i].long().tolist()
+        assert shifted[i, 0, v, u] == 1.0 and shifted[i, 0].sum() == 1.0

@@ -31,18 +31,33 @@ class TrainConfig:
     lr: float = 1e-4
     data_fraction: float = 1.0
     val_fraction: float = 0.2
+    shift_pad: int = 8  # random-shift augmentation: pad by this many pixels, crop back at random
     seed: int = 0
     model: AffordanceConfig = field(default_factory=AffordanceConfig)
 
 
 def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, embeddings: dict[str, np.ndarray],
-           depth_mean: float, depth_std: float) -> tuple[torch.Tensor, ...]:
+           depth_mean: float, depth_std: float, rng: np.random.Generator | None = None,
+           shift_pad: int = 0) -> tuple[torch.Tensor, ...]:
     scale = data.image_size / STATIC_PIXELS
     image = torch.from_numpy(data.images(samples, index)).permute(0, 3, 1, 2).float() / 255.0
     language = torch.from_numpy(np.stack([embeddings[samples.text[i]] for i in index]))
     uv = torch.from_numpy(samples.uv[index] * scale)
+    if rng is not None and shift_pad > 0:
+        image, uv = random_shift(image, uv, shift_pad, rng)
     depth = torch.from_numpy((samples.depth[index] - depth_mean) / depth_std)
     return image, language, uv, depth
+
+
+def random_shift(image: torch.Tensor, uv: torch.Tensor, pad: int, rng: np.random.Generator
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Shift each image by up to pad pixels (edges replicated) and its label pixel with it."""
+    size = image.shape[-1]
+    padded = torch.nn.functional.pad(image, (pad, pad, pad, pad), mode="replicate")
+    offsets = rng.integers(0, 2 * pad + 1, size=(len(image), 2))
+    out = torch.stack([padded[i, :, y:y + size, x:x + size] for i, (x, y) in enumerate(offsets)])
+    shifted = uv + torch.from_numpy(pad - offsets).to(uv.dtype)
+    return out, shifted.clamp(0, size - 1)
 
 
 @torch.no_grad()
@@ -92,7 +107,8 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             losses = []
             for b in range(steps_per_epoch):
                 index = order[b * config.batch_size:(b + 1) * config.batch_size]
-                image, language, uv, depth = _batch(data, data.train, index, embeddings, depth_mean, depth_std)
+                image, language, uv, depth = _batch(data, data.train, index, embeddings, depth_mean, depth_std,
+                                                    rng, config.shift_pad)
                 logits, mu, log_sigma = model(image, language)
                 loss, heat, depth_loss = affordance_loss(logits, mu, log_sigma, uv, depth)
                 optimiser.zero_grad()
