@@ -211,8 +211,8 @@ class PlayTableEnv:
     def _advance(self, action: np.ndarray, kind: str) -> StepInfo:
         m, d, cfg = self.model, self.data, self.config
         info = StepInfo()
-        pos = d.userdata[_TARGET_POS].copy()
-        rot = quat_to_mat(d.userdata[_TARGET_QUAT])
+        old_pos, old_rot = self.target_pose()
+        pos, rot = old_pos, old_rot
         if kind == "rel":
             clipped = np.clip(action, -1.0, 1.0)
             info.action_clipped = bool(np.any(clipped != action))
@@ -225,7 +225,6 @@ class PlayTableEnv:
         bounded = np.clip(pos, low, high)
         info.target_clipped = bool(np.any(bounded != pos))
         quat = mat_to_quat(rot)
-        old_pos, old_rot = self.target_pose()
         gripper = 1.0 if action[6] > 0 else -1.0
         info.rel = np.concatenate([
             (bounded - old_pos) / cfg.rel_position_scale,

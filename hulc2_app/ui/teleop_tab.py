@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import viser
 
 from hulc2_app.ui.controller import AppController, UserError
@@ -24,7 +22,6 @@ class TeleopTab:
         pos, wxyz = controller.goal_pose()
         self.gizmo = server.scene.add_transform_controls("/tcp_target", scale=0.18, position=as_tuple(pos),
                                                          wxyz=as_tuple(wxyz), depth_test=False)
-        self._gizmo_time = 0.0
         self.gizmo.on_update(self._on_gizmo)
         self.on_recording_saved = None  # set by the app: show the new file in the Recordings tab
 
@@ -48,7 +45,6 @@ class TeleopTab:
 
     # callbacks run in viser's thread pool: they only call the controller
     def _on_gizmo(self, event) -> None:
-        self._gizmo_time = time.perf_counter()
         try:
             self.controller.set_target(self.gizmo.position, self.gizmo.wxyz)
         except UserError as exc:
