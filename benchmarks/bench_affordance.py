@@ -1,46 +1,69 @@
 """Affordance model speed on this machine: training samples/s and batch-1 inference latency.
 
-Run: python benchmarks/bench_affordance.py  (default model config; medians over repeated steps)
+Run: python benchmarks/bench_affordance.py  (the default model and a half-size one; medians)
+
+Training steps are train.train_step as `train affordance` runs it, half the batch with a recoloured
+instruction (the share in auto-annotated play). Inference is AffordancePredictor.predict on a 200x200
+frame: resize, model, heatmap softmax at 200 px, deprojection.
 """
 
 from __future__ import annotations
 
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet, affordance_loss
+from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
+from hulc2_app.affordance.predict import AffordancePredictor
+from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+from hulc2_app.affordance.train import TrainConfig, train_step
+from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
+from hulc2_app.sim.cameras import CameraCalibration
+
+BATCH = 32
+
+
+def _save(model: AffordanceNet, folder: Path) -> None:
+    import json
+
+    meta = {"format_version": FORMAT_VERSION, "kind": "affordance", "language_model": DEFAULT_MODEL,
+            "depth_mean": 1.0, "depth_std": 0.2, "model": model.config.to_dict(), "train": {}}
+    (folder / "config.json").write_text(json.dumps(meta))
+    save_weights(model, folder / "model.pt")
 
 
 def main() -> None:
     torch.manual_seed(0)
+    encoder = SentenceEncoder(DEFAULT_MODEL)
+    calibration = CameraCalibration("static", 200, 200, 40.0, np.eye(4))
+    frame = np.random.default_rng(0).integers(0, 255, (200, 200, 3), dtype=np.uint8)
     for config in (AffordanceConfig(), AffordanceConfig(width=16, decoder_channels=(128, 64, 32, 16, 8))):
         model = AffordanceNet(config)
         optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
-        s, batch = config.image_size, 32
-        image, language = torch.rand(batch, 3, s, s), torch.randn(batch, 384)
-        uv, depth = torch.rand(batch, 2) * s, torch.randn(batch)
+        s = config.image_size
+        image, language = torch.rand(BATCH, 3, s, s), torch.randn(BATCH, 384)
+        uv, depth = torch.rand(BATCH, 2) * s, torch.randn(BATCH)
+        rows, other = np.arange(0, BATCH, 2), torch.randn(BATCH // 2, 384)
         times = []
         for _ in range(12):
             start = time.perf_counter()
-            logits, mu, log_sigma = model(image, language)
-            loss, _, _ = affordance_loss(logits, mu, log_sigma, uv, depth)
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
+            train_step(model, optimiser, TrainConfig(model=config), image, language, uv, depth, rows, other)
             times.append(time.perf_counter() - start)
-        train_rate = batch / float(np.median(times[2:]))
-        model.eval()
-        latency = []
-        with torch.no_grad():
+        train_rate = BATCH / float(np.median(times[2:]))
+        with tempfile.TemporaryDirectory() as folder:
+            _save(model, Path(folder))
+            predictor = AffordancePredictor(folder, encoder=encoder)
+            latency = []
             for _ in range(30):
                 start = time.perf_counter()
-                model(image[:1], language[:1])
+                predictor.predict(frame, "lift the red block", calibration)
                 latency.append(time.perf_counter() - start)
         params = sum(p.numel() for p in model.parameters()) / 1e6
         print(f"width {config.width}, {s}px, {params:.1f} M parameters: training {train_rate:.1f} samples/s "
-              f"(batch {batch}), inference batch 1: {np.median(latency[3:]) * 1e3:.1f} ms")
+              f"(batch {BATCH}), predict() batch 1: {np.median(latency[3:]) * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -72,6 +72,31 @@ def test_train_and_predict_from_the_command_line(recorded, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     prediction = json.loads(result.stdout)
     assert 0 <= prediction["pixel"][0] < 200 and prediction["sigma"] > 0 and len(prediction["world"]) == 3
+    result = subprocess.run([sys.executable, "-m", "hulc2_app.cli", "evaluate", "affordance", "--checkpoint", str(out),
+                             "--recordings", str(folder), "--json"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    report = json.loads(result.stdout)
+    assert report["val_samples"] > 0 and report["val_pixel_error"] >= 0
+    language = report["language"]
+    assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] >= 0
+
+
+def test_block_segmentation_finds_a_block_where_it_projects(physics_env):
+    from hulc2_app.affordance.evaluate import BlockSegmenter, distance_to_mask
+
+    env = physics_env
+    env.reset(seed=0)
+    segmenter = BlockSegmenter(env, ("red", "blue"))
+    try:
+        masks = segmenter.masks(env.get_state())
+    finally:
+        segmenter.close()
+    calibration = env.camera_calibrations()["static"]
+    for i, block in enumerate(("red", "blue")):
+        uv = calibration.project(env.block_pose(block)[0])
+        if masks[i].sum() > 20:  # on view from this seed's layout
+            assert distance_to_mask(uv, masks[i]) < 3.0, block
+    assert masks.any() and not (masks[0] & masks[1]).any()
 
 
 def test_a_checkpoint_from_another_version_is_refused(tmp_path):
@@ -91,3 +116,26 @@ def test_random_shift_moves_the_label_with_the_image():
     for i in range(4):
         u, v = moved[i].long().tolist()
         assert shifted[i, 0, v, u] == 1.0 and shifted[i, 0].sum() == 1.0
+
+
+def test_counterfactual_instructions_name_every_other_object():
+    from hulc2_app.affordance.counterfactual import counterfactuals
+
+    assert counterfactuals("lift the red block from the table") == [
+        "lift the blue block from the table", "lift the pink block from the table",
+        "lift the red light from the table", "lift the green light from the table", "lift the blue light from the table"]
+    changed = counterfactuals("press the red button to switch the red light on")
+    assert "press the green button to switch the green light on" in changed
+    assert "press the blue block to switch the blue block on" in changed and len(changed) == 5
+    assert counterfactuals("open the drawer") == [] and counterfactuals("the red drawer") == []
+
+
+def test_counterfactual_loss_wants_the_named_instruction_likelier_at_the_label():
+    from hulc2_app.affordance.model import counterfactual_loss
+
+    uv = torch.tensor([[10.0, 20.0]])
+    at_label, elsewhere = torch.zeros(1, 32, 32), torch.zeros(1, 32, 32)
+    at_label[0, 20, 10] = 10.0
+    elsewhere[0, 5, 28] = 10.0
+    right, wrong = counterfactual_loss(at_label, elsewhere, uv), counterfactual_loss(elsewhere, at_label, uv)
+    assert right < 0.01 and wrong > 5.0

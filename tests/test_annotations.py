@@ -3,7 +3,8 @@ import multiprocessing as mp
 import numpy as np
 import pytest
 
-from hulc2_app.annotate.store import MAX_TEXT, AnnotationError, AnnotationStore
+from hulc2_app.annotate.store import AnnotationError, AnnotationStore
+from hulc2_app.language import MAX_INSTRUCTION
 
 
 @pytest.fixture
@@ -31,7 +32,7 @@ def test_create_edit_delete(store):
     ("rec-a", -1, 10, "x", "inside"),
     ("rec-b", 400, 500, "x", "frames 0..499"),
     ("rec-a", 0, 10, "   ", "empty"),
-    ("rec-a", 0, 10, "a" * (MAX_TEXT + 1), "at most 500"),
+    ("rec-a", 0, 10, "a" * (MAX_INSTRUCTION + 1), "at most 500"),
     ("rec-zzz", 0, 10, "x", "unknown recording"),
 ])
 def test_invalid_windows_are_rejected_with_clear_messages(store, recording, start, end, text, message):

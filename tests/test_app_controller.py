@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from hulc2_app.annotate.store import MAX_TEXT
+from hulc2_app.language import MAX_INSTRUCTION
 from hulc2_app.ui.controller import AppController, UserError
 
 
@@ -65,7 +65,7 @@ def test_recordings_list_marks_damaged_files_and_annotation_errors_are_clear(con
     assert controller.frame(n - 1)["rgb_static"].shape == (200, 200, 3)
     with pytest.raises(UserError, match="outside"):
         controller.frame(n)
-    for start, end, text, message in [(0, 10, "", "empty"), (0, 10, "x" * (MAX_TEXT + 1), "at most"),
+    for start, end, text, message in [(0, 10, "", "empty"), (0, 10, "x" * (MAX_INSTRUCTION + 1), "at most"),
                                       (5, n + 20, "lift it", "not inside"), (9, 3, "lift it", "start before end")]:
         with pytest.raises(UserError, match=message):
             controller.save_annotation(start, end, text)

@@ -163,3 +163,64 @@ def _pixels(png: bytes) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(BytesIO(png)).convert("RGB")).astype(int)
+
+
+@pytest.fixture(scope="module")
+def training_app(recorded, tmp_path_factory):
+    """An app on a copy of the labelled recording, with no models yet."""
+    import shutil
+
+    folder = tmp_path_factory.mktemp("ui-train")
+    shutil.copytree(recorded[0], folder / "recordings")
+    app = App(ServeConfig(port=_free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
+                          view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
+    yield app
+    app.close()
+
+
+def _field(page, label: str):
+    """The input in the row of a viser label (the label is not tied to its input)."""
+    return page.locator(f"label:text-is('{label}')").locator("xpath=ancestor::div[.//input][1]//input")
+
+
+def _choose(page, label: str, option: str) -> None:
+    _field(page, label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_path):
+    app = training_app
+    page = browser.new_page(viewport={"width": 960, "height": 900})
+    page.goto(app.url)
+    page.get_by_role("tab", name="Train").wait_for(timeout=60000)
+    page.get_by_role("tab", name="Train").click()
+    page.get_by_text("annotated windows").wait_for(timeout=30000)
+    for label, value in (("Run name", "tiny"), ("Epochs", "2"), ("Minutes (0: no limit)", "0")):
+        _field(page, label).fill(value)
+        _field(page, label).press("Enter")
+    _choose(page, "Image size", "64")
+    _choose(page, "Width", "8")
+    wait_for(lambda: (app.train.epochs.value, app.train.minutes.value, app.train.size.value, app.train.width.value)
+             == (2, 0, "64", "8"), what="the form values")
+    app.train.val_fraction.value = 0.45  # the one small recording needs a larger validation share than 0.2
+    page.get_by_role("button", name="Start training").click()
+    job = wait_for(lambda: app.controller.job, what="the job to start")
+    page.get_by_text("Finished").wait_for(timeout=300000)
+    assert job.state == "done" and job.progress == 1.0 and len(job.evals) == 2
+    wait_for(lambda: page.get_by_role("progressbar").evaluate_all(
+        "bars => bars.some(b => b.getAttribute('aria-valuenow') === '100' && b.offsetParent !== null)"),
+        what="the progress bar at 100%")
+    assert page.locator(".uplot").count() >= 2, "the loss and metric plots"
+    page.get_by_text("epoch 2:").first.wait_for(timeout=10000)
+    _shot(page, "train", tmp_path)
+
+    page.get_by_role("tab", name="Affordance").click()
+    page.get_by_role("button", name="Predict").click()
+    page.get_by_text("model `tiny`").wait_for(timeout=60000)
+    view = app.affordance.view
+    assert view is not None and view.run.name == "tiny" and view.prediction.heatmap.shape == (200, 200)
+    page.get_by_text("±").first.wait_for(timeout=10000)
+    shot = _pixels(page.locator("img:visible").last.screenshot())
+    assert shot.std() > 10, "the heatmap image is blank"
+    _shot(page, "affordance", tmp_path)
+    page.close()

@@ -45,7 +45,7 @@ def test_labels_point_at_the_object_in_both_cameras_inside_annotated_windows(rec
 
 
 def test_recordings_tab_marks_a_labelled_frame():
-    from hulc2_app.ui.recordings_tab import mark
+    from hulc2_app.ui.images import mark
 
     image = np.zeros((20, 20, 3), np.uint8)
     marked = mark(image, np.array([5.5, 9.2]))

@@ -2,7 +2,8 @@
 label pixel and depth. Split by time: windows starting in the last part of each recording validate.
 
 Validation samples use the task's held-out evaluation paraphrase, so the reported errors are for
-instructions the model never saw.
+instructions the model never saw. A training window worded from the catalog may be trained with any
+of its task's training paraphrases.
 """
 
 from __future__ import annotations
@@ -29,18 +30,20 @@ class Samples:
     depth: np.ndarray  # metres
     text: list[str]
     window: np.ndarray
+    paraphrases: list[tuple[str, ...]]  # training may use any of these for the sample (text among them)
 
     def __len__(self) -> int:
         return len(self.frame)
 
     def subset(self, index: np.ndarray) -> Samples:
         return Samples(self.recording[index], self.frame[index], self.uv[index], self.depth[index],
-                       [self.text[i] for i in index], self.window[index])
+                       [self.text[i] for i in index], self.window[index], [self.paraphrases[i] for i in index])
 
 
 @dataclass
 class AffordanceData:
     caches: list[CachedRecording]
+    recording_ids: list[str]  # of the caches, in order (Samples.recording indexes both)
     train: Samples
     val: Samples
     image_size: int
@@ -69,11 +72,14 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
     window = np.array(labels.window_id)
     is_val = np.array([starts.get(w, 0) >= (1 - val_fraction) * frames_of[r]
                        for w, r in zip(labels.window_id, labels.recording_id, strict=True)])
-    texts = []
+    texts, paraphrases = [], []
     for text, task, val in zip(labels.text, labels.task, is_val, strict=True):
         texts.append(TASKS[task].eval[0] if val and task in TASKS else text)
+        # a window worded from the catalog may be worded by any of its task's training paraphrases
+        paraphrases.append(TASKS[task].train if not val and task in TASKS and text in TASKS[task].train
+                           else (texts[-1],))
     everything = Samples(rec, np.array(labels.frame), np.array(labels.static_uv, np.float32).reshape(-1, 2),
-                         np.array(labels.static_depth, np.float32), texts, window)
+                         np.array(labels.static_depth, np.float32), texts, window, paraphrases)
     train_idx = np.flatnonzero(~is_val)
     if data_fraction < 1.0:
         rng = np.random.default_rng(seed)
@@ -83,4 +89,4 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
     val_idx = np.flatnonzero(is_val)
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise ValueError("need labelled windows in both the first and the last part of the recordings; record more")
-    return AffordanceData(caches, everything.subset(train_idx), everything.subset(val_idx), image_size)
+    return AffordanceData(caches, ids, everything.subset(train_idx), everything.subset(val_idx), image_size)

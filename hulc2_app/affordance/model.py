@@ -118,7 +118,15 @@ class AffordanceNet(nn.Module):
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, image: torch.Tensor, language: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        features = self.encoder((image - self.mean) / self.std)
+        return self.decode(self.encode(image), language)
+
+    def encode(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """The image features (stem and four stages); they do not depend on the instruction."""
+        return self.encoder((image - self.mean) / self.std)
+
+    def decode(self, features: list[torch.Tensor], language: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings."""
         stem, l1, l2, l3, l4 = features
         lang = F.relu(self.language(language))
         x = l4
@@ -141,3 +149,14 @@ def affordance_loss(logits: torch.Tensor, mu: torch.Tensor, log_sigma: torch.Ten
     heat = F.cross_entropy(logits.reshape(b, -1), v * w + u)
     depth = F.gaussian_nll_loss(mu, target_depth, torch.exp(2 * log_sigma))
     return 0.1 * heat + 0.9 * depth, heat, depth
+
+
+def counterfactual_loss(logits: torch.Tensor, other_logits: torch.Tensor, target_uv: torch.Tensor) -> torch.Tensor:
+    """At the label pixel, the instruction must be likelier than the same one naming another object
+    (counterfactual.py): a two-way softmax over the two heatmaps' log-probabilities there (bounded,
+    unlike pushing mass to zero). It teaches that the words decide the target, not the arm's place."""
+    b, h, w = logits.shape
+    index = (target_uv[:, 1].long().clamp(0, h - 1) * w + target_uv[:, 0].long().clamp(0, w - 1))[:, None]
+    own = torch.log_softmax(logits.reshape(b, -1), dim=1).gather(1, index)
+    other = torch.log_softmax(other_logits.reshape(b, -1), dim=1).gather(1, index)
+    return F.softplus(other - own).mean()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,12 +11,9 @@ from torch.nn import functional as F
 
 from hulc2_app.affordance.dataset import STATIC_PIXELS
 from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
-from hulc2_app.affordance.train import FORMAT_VERSION
+from hulc2_app.affordance.runs import CheckpointError, load_weights, read_config
+from hulc2_app.language import clean_instruction
 from hulc2_app.sim.cameras import CameraCalibration
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint folder that cannot be used; the message says why."""
 
 
 @dataclass
@@ -39,23 +35,16 @@ class AffordancePredictor:
         folder = Path(checkpoint)
         if folder.is_file():
             folder = folder.parent
-        config_path, weights = folder / "config.json", folder / "model.pt"
-        if not config_path.is_file() or not weights.is_file():
-            raise CheckpointError(f"{folder} is not an affordance checkpoint (needs config.json and model.pt)")
-        meta = json.loads(config_path.read_text())
-        if meta.get("kind") != "affordance" or meta.get("format_version") != FORMAT_VERSION:
-            raise CheckpointError(
-                f"{folder} was written by another version (format {meta.get('format_version')!r}, "
-                f"this app reads {FORMAT_VERSION}); retrain it with `hulc2-app train affordance`"
-            )
-        model_config = meta["model"]
+        meta = read_config(folder)
+        model_config = dict(meta["model"])
         model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
+        self.folder = folder
         self.meta = meta
         self.model = AffordanceNet(AffordanceConfig(**model_config))
         try:
-            self.model.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
-        except (RuntimeError, ValueError) as exc:
-            raise CheckpointError(f"{weights} does not match its config ({exc}); retrain it") from None
+            load_weights(self.model, folder / "model.pt")
+        except (RuntimeError, ValueError, OSError, EOFError) as exc:
+            raise CheckpointError(f"{folder / 'model.pt'} cannot be loaded ({exc}); retrain it") from None
         self.model.eval()
         if encoder is None:
             from hulc2_app.language import SentenceEncoder
@@ -66,9 +55,7 @@ class AffordancePredictor:
     @torch.no_grad()
     def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
         """Where in the 200x200 static image the instruction's object is, how deep, and in 3D."""
-        text = " ".join(str(text).split())
-        if not text:
-            raise ValueError("the instruction is empty")
+        text = clean_instruction(text)
         size = self.model.config.image_size
         image = torch.from_numpy(np.array(rgb_static)).permute(2, 0, 1)[None].float() / 255.0
         image = F.interpolate(image, size=(size, size), mode="bilinear", align_corners=False)

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-MAX_TEXT = 500
+from hulc2_app.language import clean_instruction
+
 SOURCES = ("human", "auto")
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS recordings (
@@ -113,11 +114,10 @@ class AnnotationStore:
             raise AnnotationError(
                 f"window {start}..{end} is not inside the recording (frames 0..{frames - 1}) with start before end"
             )
-        text = " ".join(str(text).split())
-        if not text:
-            raise AnnotationError("the instruction is empty: describe what happens in the window")
-        if len(text) > MAX_TEXT:
-            raise AnnotationError(f"the instruction has {len(text)} characters; at most {MAX_TEXT} are allowed")
+        try:
+            text = clean_instruction(text)
+        except ValueError as exc:
+            raise AnnotationError(f"{exc}: describe what happens in the window") from None
         if source not in SOURCES:
             raise AnnotationError(f"source must be one of {SOURCES}")
         return text

@@ -7,11 +7,15 @@ sim thread. Errors are exceptions with messages meant for the user (the UI shows
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.affordance.predict import AffordancePredictor, Prediction
+from hulc2_app.affordance.runs import CheckpointError, Run, active_run, list_runs, read_config, set_active
 from hulc2_app.annotate.store import AnnotationError, AnnotationStore, Window
 from hulc2_app.config import SimConfig
 from hulc2_app.record import schemas
@@ -22,6 +26,7 @@ from hulc2_app.record.session import EnvRecording
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.rotations import mat_to_quat, quat_to_mat, top_down, yaw_of
 from hulc2_app.ui.sim_loop import SimLoop
+from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 
 
 class UserError(RuntimeError):
@@ -43,12 +48,43 @@ class RecordingRow:
         return f"{Path(s.path).stem}  {s.duration_s:.0f} s  {s.frames} fr  {self.windows} ann{mark}"
 
 
-class AppController:
-    """Owns the environment (through the sim loop), the recorder and the annotation store."""
+@dataclass(frozen=True)
+class FrameLabel:
+    """A recorded frame's affordance label: where the gripper will close, as the cameras see it."""
 
-    def __init__(self, recordings: str | Path = "recordings", config: SimConfig = SimConfig()) -> None:
+    static_uv: np.ndarray
+    gripper_uv: np.ndarray  # NaN when out of the gripper camera's view
+    depth: float  # metres along the static camera's axis
+    world: np.ndarray
+
+
+@dataclass(frozen=True)
+class AffordanceView:
+    """One prediction for the Affordance tab, with the frame it was made on and that frame's label."""
+
+    prediction: Prediction
+    rgb: np.ndarray
+    run: Run
+    text: str
+    frame: int | None  # None: the live camera
+    label: FrameLabel | None
+
+    @property
+    def label_error_px(self) -> float | None:
+        if self.label is None:
+            return None
+        return float(np.linalg.norm(self.prediction.pixel - self.label.static_uv))
+
+
+class AppController:
+    """Owns the environment (through the sim loop), the recorder, the annotation store, the training
+    job and the affordance model in use."""
+
+    def __init__(self, recordings: str | Path = "recordings", config: SimConfig = SimConfig(),
+                 models: str | Path = "models") -> None:
         self.recordings_dir = Path(recordings)
         self.recordings_dir.mkdir(parents=True, exist_ok=True)
+        self.models_dir = Path(models)
         self.recovered: list[RecoveryResult] = recover_all(self.recordings_dir)
         self.env = PlayTableEnv(config)
         self.loop = SimLoop(self.env)
@@ -59,11 +95,21 @@ class AppController:
         self.loop.add_listener(self._record_step)
         self._open: Recording | None = None
         self._open_frames: list[dict] | None = None
+        self._open_labels: dict[int, FrameLabel] | None = None
+        self.job: TrainingJob | None = None
+        self.job_listeners: list[Callable[[TrainingJob], None]] = []  # called from the job's threads
+        self._predictor: AffordancePredictor | None = None
+        self._predictor_key: tuple | None = None
+        self._encoder = None
+        self._predict_lock = threading.Lock()
+        self._live_calibration = None
 
     def start(self) -> None:
         self.loop.start()
 
     def close(self) -> None:
+        if self.job is not None:
+            self.job.cancel()
         if self._session is not None:
             self.stop_recording()
         self.loop.stop()
@@ -185,9 +231,13 @@ class AppController:
             raise UserError(str(exc)) from None
         if self._open is not None:
             self._open.close()
-        self._open, self._open_frames = recording, None
+        self._open, self._open_frames, self._open_labels = recording, None, None
         self.store.register_recording(recording.recording_id, path, len(recording), recording.control_hz)
         return recording
+
+    @property
+    def recording_open(self) -> bool:
+        return self._open is not None
 
     @property
     def opened(self) -> Recording:
@@ -232,34 +282,132 @@ class AppController:
         return self._probe
 
     def save_annotation(self, start: int, end: int, text: str, task: str | None = None) -> Window:
+        self._open_labels = None  # labels live inside annotated windows
         try:
             return self.store.add(self.opened.recording_id, int(start), int(end), text, task=task or None)
         except AnnotationError as exc:
             raise UserError(str(exc)) from None
 
     def update_annotation(self, window_id: int, start: int, end: int, text: str) -> Window:
+        self._open_labels = None
         try:
             return self.store.update(int(window_id), start_frame=int(start), end_frame=int(end), text=text)
         except AnnotationError as exc:
             raise UserError(str(exc)) from None
 
     def delete_annotation(self, window_id: int) -> None:
+        self._open_labels = None
         try:
             self.store.delete(int(window_id))
         except AnnotationError as exc:
             raise UserError(str(exc)) from None
 
-    def frame_labels(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Affordance labels of the open recording's annotated frames: frame -> (static uv, gripper uv)."""
+    def frame_labels(self) -> dict[int, FrameLabel]:
+        """Affordance labels of the open recording's annotated frames, by frame."""
         from hulc2_app.annotate.labels import extract_recording
 
+        if self._open_labels is not None:
+            return self._open_labels
         if self._open_frames is None:  # read once per opened recording: long ones take seconds
             self._open_frames = list(self.opened.iter_frames(images=False))
         labels = extract_recording(self.opened, self.store, self._probe_env(), frames=self._open_frames)
-        return {f: (labels.static_uv[i], labels.gripper_uv[i]) for i, f in enumerate(labels.frame)}
+        self._open_labels = {
+            f: FrameLabel(labels.static_uv[i], labels.gripper_uv[i], float(labels.static_depth[i]), labels.world[i])
+            for i, f in enumerate(labels.frame)}
+        return self._open_labels
 
     def annotations(self) -> list[Window]:
         return self.store.windows(self.opened.recording_id)
 
     def coverage(self) -> dict:
         return self.store.coverage(self.opened.recording_id)
+
+    # ---------------------------------------------------------------- training
+    def start_training(self, options: TrainOptions | None = None, **form) -> TrainingJob:
+        """Launch `train affordance` on this app's recordings as a child process (one job at a time)."""
+        if self.job is not None and self.job.running:
+            raise UserError(f"training {self.job.name} is still running; cancel it or wait")
+        if options is None:
+            name = " ".join(str(form.pop("name", "") or "").split()).replace(" ", "-")
+            name = name or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
+            if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
+                raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
+            options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
+        if not 0 < options.data_fraction <= 1 or options.epochs < 1 or (options.minutes or 0) < 0:
+            raise UserError("data fraction must be in (0, 1], epochs at least 1 and minutes not negative")
+        if not self.store.windows():
+            raise UserError("no annotated windows yet: annotate recordings (Recordings tab or `annotate auto`) first")
+        self.models_dir.mkdir(parents=True, exist_ok=True)
+        self.job = TrainingJob(options, on_change=self._on_job_change)
+        return self.job
+
+    def cancel_training(self) -> None:
+        if self.job is None or not self.job.running:
+            raise UserError("no training is running")
+        self.job.cancel()
+
+    def _on_job_change(self, job: TrainingJob) -> None:
+        for listener in list(self.job_listeners):
+            listener(job)
+
+    def runs(self) -> list[Run]:
+        return list_runs(self.models_dir)
+
+    def active_run(self) -> Run | None:
+        return active_run(self.models_dir)
+
+    def set_active_run(self, name: str) -> Run:
+        try:
+            return set_active(self.models_dir, name)
+        except CheckpointError as exc:
+            raise UserError(str(exc)) from None
+
+    # ---------------------------------------------------------------- affordances
+    def _affordance_predictor(self) -> tuple[AffordancePredictor, Run]:
+        """The active run's model, reloaded when the active run or its weights change."""
+        run = self.active_run()
+        if run is None:
+            raise UserError("no trained affordance model yet: train one in the Train tab "
+                            "(or `hulc2-app train affordance`)")
+        weights = run.path / "model.pt"
+        key = (str(run.path), weights.stat().st_mtime_ns)
+        if key != self._predictor_key:
+            try:
+                predictor = AffordancePredictor(run.path, encoder=self._shared_encoder(run))
+            except CheckpointError as exc:
+                raise UserError(str(exc)) from None
+            self._predictor, self._predictor_key = predictor, key
+        return self._predictor, run
+
+    def _shared_encoder(self, run: Run):
+        """One sentence encoder for every checkpoint that uses the same language model."""
+        from hulc2_app.language import LanguageModelError, SentenceEncoder
+
+        name = read_config(run.path)["language_model"]
+        if self._encoder is None or self._encoder.name != name:
+            try:
+                self._encoder = SentenceEncoder(name)
+            except LanguageModelError as exc:
+                raise UserError(str(exc)) from None
+        return self._encoder
+
+    def predict_affordance(self, text: str, frame: int | None = None) -> AffordanceView:
+        """The active model on the live static camera (frame None) or a frame of the open recording."""
+        from hulc2_app.annotate.labels import static_calibration
+
+        with self._predict_lock:
+            predictor, run = self._affordance_predictor()
+            if frame is None:
+                rgb = self.loop.obs["rgb_static"]
+                if self._live_calibration is None:  # the static camera never moves
+                    self._live_calibration = self.loop.call(lambda env: env.camera_calibrations()["static"])
+                calibration, label = self._live_calibration, None
+            else:
+                rgb = self.frame(frame)["rgb_static"]
+                calibration = static_calibration(self.opened)
+                label = self.frame_labels().get(int(frame))
+            try:
+                prediction = predictor.predict(rgb, text, calibration)
+            except ValueError as exc:
+                raise UserError(str(exc)) from None
+        return AffordanceView(prediction, rgb, run, " ".join(text.split()), frame, label)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from hulc2_app.ui.controller import AppController, RecordingRow, UserError
+from hulc2_app.ui.controller import AppController, FrameLabel, RecordingRow, UserError
+from hulc2_app.ui.images import mark
 from hulc2_app.ui.teleop_tab import notify_error
 
 CALVIN_TARGET = 0.01  # windows per frame
@@ -45,7 +46,7 @@ class RecordingsTab:
         delete.on_click(lambda event: self._delete(event.client))
         self._task: str | None = None
         self._windows: dict[str, int] = {}
-        self._labels: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._labels: dict[int, FrameLabel] = {}
         for key, step in (("K", 1), ("J", -1)):
             server.gui.add_command(f"Frame {'+' if step > 0 else '-'}1", hotkey=key).on_trigger(
                 lambda event, s=step: self._step_frame(s))
@@ -63,6 +64,10 @@ class RecordingsTab:
         self.choice.options = options
         if current in self.rows:
             self.choice.value = current
+
+    def current_frame(self) -> int | None:
+        """The frame on show, or None when no recording is open."""
+        return int(self.frame.value) if self.controller.recording_open else None
 
     def select_newest(self) -> None:
         self.refresh(None)
@@ -98,7 +103,7 @@ class RecordingsTab:
 
     # ---------------------------------------------------------------- frames
     def _show_frame(self, client) -> None:
-        if self.controller._open is None:
+        if not self.controller.recording_open:
             return
         try:
             frame = self.controller.frame(int(self.frame.value))
@@ -108,8 +113,8 @@ class RecordingsTab:
         static, gripper = frame["rgb_static"], frame["rgb_gripper"]
         label = self._labels.get(int(self.frame.value))
         if label is not None:  # the affordance label of this frame: where the gripper will close
-            static = mark(static, label[0])
-            gripper = mark(gripper, label[1])
+            static = mark(static, label.static_uv)
+            gripper = mark(gripper, label.gripper_uv)
         self.static_image.image = static
         self.gripper_image.image = gripper
 
@@ -126,7 +131,7 @@ class RecordingsTab:
     # ---------------------------------------------------------------- annotation
     def _suggest(self, client, only_if_untouched: bool = False) -> None:
         """The oracle's task for the window; its paraphrase becomes the text unless the user typed one."""
-        if self.controller._open is None:
+        if not self.controller.recording_open:
             return
         start, end = (int(v) for v in self.window.value)
         try:
@@ -207,17 +212,3 @@ class RecordingsTab:
         )
         self.coverage.value = float(min(100.0, 100.0 * cov["windows_per_frame"] / CALVIN_TARGET))
 
-
-def mark(image: np.ndarray, uv: np.ndarray, radius: int = 4) -> np.ndarray:
-    """A copy of the image with a yellow cross-hair at pixel uv (nothing if uv is NaN or outside)."""
-    if not np.all(np.isfinite(uv)):
-        return image
-    u, v = int(uv[0]), int(uv[1])
-    h, w = image.shape[:2]
-    if not (0 <= u < w and 0 <= v < h):
-        return image
-    out = image.copy()
-    color = np.array([255, 230, 0], np.uint8)
-    out[max(v - radius, 0):v + radius + 1, u] = color
-    out[v, max(u - radius, 0):u + radius + 1] = color
-    return out

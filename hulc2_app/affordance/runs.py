@@ -1,0 +1,139 @@
+"""Training runs on disk: the checkpoint format, the runs in a models folder and the active one.
+
+A run folder (models/<run>/) holds config.json (format version, model and training settings), model.pt
+(float16 weights: half the size, no measurable change in the predictions), metrics.jsonl (one line per
+evaluation) and metrics.json (the kept evaluation). models/active.json names the run the app predicts
+with; without it the newest usable run is active.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+FORMAT_VERSION = 1
+ACTIVE_FILE = "active.json"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint folder that cannot be used; the message says why."""
+
+
+def read_config(folder: str | Path) -> dict:
+    """A run's config.json, checked to be an affordance checkpoint this version can read."""
+    folder = Path(folder)
+    config_path, weights = folder / "config.json", folder / "model.pt"
+    if not config_path.is_file() or not weights.is_file():
+        raise CheckpointError(f"{folder} is not an affordance checkpoint (needs config.json and model.pt)")
+    try:
+        meta = json.loads(config_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{config_path} is not valid JSON ({exc}); retrain the run") from None
+    if not isinstance(meta, dict) or meta.get("kind") != "affordance" or meta.get("format_version") != FORMAT_VERSION:
+        version = meta.get("format_version") if isinstance(meta, dict) else None
+        raise CheckpointError(
+            f"{folder} was written by another version (format {version!r}, this app reads {FORMAT_VERSION}); "
+            "retrain it with `hulc2-app train affordance`"
+        )
+    return meta
+
+
+def save_weights(model: torch.nn.Module, path: str | Path) -> None:
+    """Write a state_dict in float16, atomically (a run cancelled mid-write keeps its previous weights)."""
+    path = Path(path)
+    state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_weights(model: torch.nn.Module, path: str | Path) -> None:
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict(state)  # copies into the model's float32 parameters
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+@dataclass(frozen=True)
+class Run:
+    """One folder under models/."""
+
+    name: str
+    path: Path
+    modified: float
+    best: dict | None  # the kept evaluation (metrics.json)
+    history: list[dict] = field(default_factory=list)  # every evaluation (metrics.jsonl)
+    problem: str | None = None  # why it cannot be used, if it cannot
+
+    @property
+    def usable(self) -> bool:
+        return self.problem is None
+
+    @property
+    def label(self) -> str:
+        if self.problem is not None:
+            return f"{self.name}  (unusable)"
+        if not self.best:
+            return f"{self.name}  (no evaluation)"
+        return f"{self.name}  {self.best['val_pixel_error']:.1f} px  {100 * self.best['val_depth_error_m']:.1f} cm"
+
+
+def read_run(folder: str | Path) -> Run:
+    folder = Path(folder)
+    problem = None
+    try:
+        read_config(folder)
+    except CheckpointError as exc:
+        problem = str(exc)
+    history = []
+    if (folder / "metrics.jsonl").is_file():
+        for line in (folder / "metrics.jsonl").read_text().splitlines():
+            try:
+                history.append(json.loads(line))
+            except json.JSONDecodeError:
+                break  # a line cut by a crash ends the history
+    config = folder / "config.json"
+    modified = config.stat().st_mtime if config.exists() else folder.stat().st_mtime
+    return Run(folder.name, folder, modified, _read_json(folder / "metrics.json"), history, problem)
+
+
+def list_runs(models_dir: str | Path) -> list[Run]:
+    """Every run folder (one with a config.json), newest first."""
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        return []
+    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / "config.json").exists()]
+    return sorted(runs, key=lambda r: r.modified, reverse=True)
+
+
+def active_run(models_dir: str | Path) -> Run | None:
+    """The run named in active.json if it is usable, else the newest usable run, else None."""
+    models_dir = Path(models_dir)
+    chosen = (_read_json(models_dir / ACTIVE_FILE) or {}).get("affordance")
+    runs = [r for r in list_runs(models_dir) if r.usable]
+    return next((r for r in runs if r.name == chosen), runs[0] if runs else None)
+
+
+def set_active(models_dir: str | Path, name: str) -> Run:
+    """Make a run the one predictions use; refuses runs that cannot be loaded."""
+    models_dir = Path(models_dir)
+    folder = models_dir / name
+    if not (folder / "config.json").exists():
+        raise CheckpointError(f"no run called {name!r} in {models_dir}")
+    run = read_run(folder)
+    if run.problem is not None:
+        raise CheckpointError(run.problem)
+    tmp = models_dir / (ACTIVE_FILE + ".tmp")
+    tmp.write_text(json.dumps({"affordance": name}))
+    os.replace(tmp, models_dir / ACTIVE_FILE)
+    return run

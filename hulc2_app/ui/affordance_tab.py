@@ -1,0 +1,110 @@
+"""Affordance tab: what the active model thinks an instruction refers to, on the live or a recorded frame.
+
+The heatmap is laid over the static camera image with the argmax (cyan) and, on a labelled recorded
+frame, the label (yellow); the predicted 3D point is a marker in the scene.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from hulc2_app.ui.controller import AffordanceView, AppController, UserError
+from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
+from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.ui.teleop_tab import notify_error
+
+SOURCES = ("Live camera", "Recorded frame (Recordings tab)")
+FOLLOW_PERIOD_S = 0.5
+
+
+class AffordanceTab:
+    def __init__(self, server: viser.ViserServer, controller: AppController,
+                 recorded_frame: Callable[[], int | None]) -> None:
+        """recorded_frame: the frame the Recordings tab shows (None when no recording is open)."""
+        self.server = server
+        self.controller = controller
+        self.recorded_frame = recorded_frame
+        self.source = server.gui.add_dropdown("Frame", options=SOURCES, initial_value=SOURCES[0])
+        self.text = server.gui.add_text("Instruction", initial_value="lift the red block")
+        self.text.on_update(lambda event: self._predict(event.client, quiet=True))
+        predict = server.gui.add_button("Predict", color="blue")
+        predict.on_click(lambda event: self._predict(event.client))
+        self.follow = server.gui.add_checkbox("Follow the live camera (2 Hz)", initial_value=False)
+        self.follow.on_update(lambda event: self._follow_changed())
+        self.image = server.gui.add_image(np.zeros((200, 200, 3), np.uint8), label="heatmap on the static camera")
+        self.result = server.gui.add_markdown("Type an instruction and press Predict.")
+        self.marker = server.scene.add_icosphere("/affordance/prediction", radius=0.015, color=PREDICTION_COLOR,
+                                                 visible=False)
+        self.label_marker = server.scene.add_icosphere("/affordance/label", radius=0.012, color=(255, 230, 0),
+                                                       visible=False)
+        self.view: AffordanceView | None = None
+        self._stop_follow = threading.Event()
+
+    def _frame(self) -> int | None:
+        if self.source.value == SOURCES[0]:
+            return None
+        frame = self.recorded_frame()
+        if frame is None:
+            raise UserError("open a recording in the Recordings tab first (or choose the live camera)")
+        return frame
+
+    def _predict(self, client, quiet: bool = False) -> None:
+        """quiet: a text edit, not a button press; problems show in the result line, not as pop-ups."""
+        try:
+            view = self.controller.predict_affordance(self.text.value, self._frame())
+        except UserError as exc:
+            if quiet:
+                self.result.content = f"**Cannot predict:** {exc}"
+            else:
+                notify_error(client, exc)
+            return
+        self.show(view)
+
+    def show(self, view: AffordanceView) -> None:
+        p = view.prediction
+        image = heat_overlay(view.rgb, p.heatmap)
+        if view.label is not None:
+            image = mark(image, view.label.static_uv, radius=5)
+        self.image.image = mark(image, p.pixel, radius=6, color=PREDICTION_COLOR)
+        where = "live camera" if view.frame is None else f"frame {view.frame}"
+        lines = [f"**{view.text}** on the {where} · model `{view.run.name}`",
+                 f"- pixel (u, v) = ({p.pixel[0]:.0f}, {p.pixel[1]:.0f}) · peak {100 * float(p.heatmap.max()):.2f}%",
+                 f"- depth {100 * p.depth:.1f} ± {100 * p.sigma:.1f} cm",
+                 f"- point ({p.world[0]:.3f}, {p.world[1]:.3f}, {p.world[2]:.3f}) m"]
+        if view.label is not None:
+            lines.append(f"- label (yellow) ({view.label.static_uv[0]:.0f}, {view.label.static_uv[1]:.0f}), "
+                         f"depth {100 * view.label.depth:.1f} cm: off by {view.label_error_px:.1f} px, "
+                         f"{100 * abs(p.depth - view.label.depth):.1f} cm")
+        elif view.frame is not None:
+            lines.append("- no label on this frame (labels are in annotated windows before a grasp or press)")
+        if view.frame is not None:
+            lines.append("- the 3D view shows the live scene, not the recorded one")
+        self.result.content = "\n".join(lines)
+        self.marker.position = as_tuple(p.world)
+        self.marker.visible = True
+        if view.label is not None:
+            self.label_marker.position = as_tuple(view.label.world)
+        self.label_marker.visible = view.label is not None
+        self.view = view
+
+    def _follow_changed(self) -> None:
+        self._stop_follow.set()
+        if self.follow.value:
+            self.source.value = SOURCES[0]
+            self._stop_follow = threading.Event()
+            threading.Thread(target=self._follow, args=(self._stop_follow,), daemon=True).start()
+
+    def _follow(self, stop: threading.Event) -> None:
+        while not stop.wait(FOLLOW_PERIOD_S):
+            try:
+                self.show(self.controller.predict_affordance(self.text.value, None))
+            except UserError as exc:
+                self.result.content = f"**Cannot predict:** {exc}"
+                stop.wait(2.0)
+
+    def close(self) -> None:
+        self._stop_follow.set()

@@ -1,0 +1,33 @@
+"""Drawing on camera images for the tabs: cross-hair markers and heatmap overlays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+LABEL_COLOR = (255, 230, 0)  # yellow: a recorded label
+PREDICTION_COLOR = (0, 255, 255)  # cyan: the model's argmax
+# A dark-to-bright colour ramp (black, purple, red, orange, yellow), sampled by np.interp.
+_RAMP = np.array([[0, 0, 0], [90, 20, 140], [220, 40, 60], [250, 150, 20], [255, 250, 150]], float)
+
+
+def mark(image: np.ndarray, uv: np.ndarray, radius: int = 4, color: tuple[int, int, int] = LABEL_COLOR) -> np.ndarray:
+    """A copy of the image with a cross-hair at pixel uv (nothing if uv is NaN or outside)."""
+    if not np.all(np.isfinite(uv)):
+        return image
+    u, v = int(uv[0]), int(uv[1])
+    h, w = image.shape[:2]
+    if not (0 <= u < w and 0 <= v < h):
+        return image
+    out = image.copy()
+    out[max(v - radius, 0):v + radius + 1, u] = color
+    out[v, max(u - radius, 0):u + radius + 1] = color
+    return out
+
+
+def heat_overlay(image: np.ndarray, heat: np.ndarray, strength: float = 0.75) -> np.ndarray:
+    """The image with a heatmap (same height and width, any scale) blended over it where it is high."""
+    level = heat / max(float(heat.max()), 1e-12)
+    stops = np.linspace(0.0, 1.0, len(_RAMP))
+    color = np.stack([np.interp(level, stops, _RAMP[:, c]) for c in range(3)], axis=-1)
+    alpha = strength * np.sqrt(level)[..., None]  # sqrt: the tails of a peaked softmax stay visible
+    return (image * (1 - alpha) + color * alpha).astype(np.uint8)
