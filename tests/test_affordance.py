@@ -118,15 +118,13 @@ def test_random_shift_moves_the_label_with_the_image():
         assert shifted[i, 0, v, u] == 1.0 and shifted[i, 0].sum() == 1.0
 
 
-def test_counterfactual_instructions_name_every_other_object():
+def test_counterfactual_instructions_recolour_the_named_object():
     from hulc2_app.affordance.counterfactual import counterfactuals
 
     assert counterfactuals("lift the red block from the table") == [
-        "lift the blue block from the table", "lift the pink block from the table",
-        "lift the red light from the table", "lift the green light from the table", "lift the blue light from the table"]
-    changed = counterfactuals("press the red button to switch the red light on")
-    assert "press the green button to switch the green light on" in changed
-    assert "press the blue block to switch the blue block on" in changed and len(changed) == 5
+        "lift the blue block from the table", "lift the pink block from the table"]
+    assert counterfactuals("press the red button to switch the red light on") == [
+        "press the green button to switch the green light on", "press the blue button to switch the blue light on"]
     assert counterfactuals("open the drawer") == [] and counterfactuals("the red drawer") == []
 
 

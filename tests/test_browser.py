@@ -172,6 +172,7 @@ def training_app(recorded, tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("ui-train")
     shutil.copytree(recorded[0], folder / "recordings")
+    shutil.copytree(Path(__file__).parents[1] / "models" / "demo-affordance", folder / "models" / "demo-affordance")
     app = App(ServeConfig(port=_free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
                           view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
     yield app
@@ -184,7 +185,7 @@ def _field(page, label: str):
 
 
 def _choose(page, label: str, option: str) -> None:
-    _field(page, label).click()
+    page.get_by_role("combobox", name=label).click()
     page.get_by_role("option", name=option, exact=True).click()
 
 
@@ -205,7 +206,7 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     app.train.val_fraction.value = 0.45  # the one small recording needs a larger validation share than 0.2
     page.get_by_role("button", name="Start training").click()
     job = wait_for(lambda: app.controller.job, what="the job to start")
-    page.get_by_text("Finished").wait_for(timeout=300000)
+    page.get_by_text("Finished", exact=True).wait_for(timeout=300000)
     assert job.state == "done" and job.progress == 1.0 and len(job.evals) == 2
     wait_for(lambda: page.get_by_role("progressbar").evaluate_all(
         "bars => bars.some(b => b.getAttribute('aria-valuenow') === '100' && b.offsetParent !== null)"),
@@ -216,11 +217,22 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
 
     page.get_by_role("tab", name="Affordance").click()
     page.get_by_role("button", name="Predict").click()
-    page.get_by_text("model `tiny`").wait_for(timeout=60000)
+    page.get_by_text("on the live camera").wait_for(timeout=60000)
     view = app.affordance.view
     assert view is not None and view.run.name == "tiny" and view.prediction.heatmap.shape == (200, 200)
     page.get_by_text("±").first.wait_for(timeout=10000)
     shot = _pixels(page.locator("img:visible").last.screenshot())
     assert shot.std() > 10, "the heatmap image is blank"
+
+    # Choose the demo checkpoint in the Train tab; the Affordance tab then predicts with it.
+    page.get_by_role("tab", name="Train").click()
+    page.get_by_role("combobox", name="Run").click()
+    page.get_by_role("option").filter(has_text="demo-affordance").click()
+    page.get_by_role("button", name="Use for predictions").click()
+    wait_for(lambda: app.controller.active_run().name == "demo-affordance", what="the demo to become active")
+    page.get_by_role("tab", name="Affordance").click()
+    page.get_by_role("button", name="Predict").click()
+    wait_for(lambda: app.affordance.view.run.name == "demo-affordance", what="a prediction by the demo")
+    page.locator("code:visible", has_text="demo-affordance").first.wait_for(timeout=30000)
     _shot(page, "affordance", tmp_path)
     page.close()

@@ -142,6 +142,7 @@ def test_heat_overlay_colours_the_peak_and_leaves_the_rest():
     heat[5, 7] = 1.0
     out = heat_overlay(image, heat)
     assert not np.array_equal(out[5, 7], image[5, 7]) and np.array_equal(out[15, 15], image[15, 15])
+    assert np.array_equal(heat_overlay(image, np.full((20, 20), 1 / 400)), image), "a flat heatmap marks nothing"
 
 
 def test_the_demo_checkpoint_points_at_the_named_block_in_new_scenes(render_env):

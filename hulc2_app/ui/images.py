@@ -24,10 +24,15 @@ def mark(image: np.ndarray, uv: np.ndarray, radius: int = 4, color: tuple[int, i
     return out
 
 
-def heat_overlay(image: np.ndarray, heat: np.ndarray, strength: float = 0.75) -> np.ndarray:
-    """The image with a heatmap (same height and width, any scale) blended over it where it is high."""
-    level = heat / max(float(heat.max()), 1e-12)
+def heat_overlay(image: np.ndarray, heat: np.ndarray, decades: float = 3.0, strength: float = 0.75) -> np.ndarray:
+    """The image with a heatmap of probabilities (same height and width) blended over it, on a log
+    scale down to 10**-decades of its peak (a softmax is too peaked to see linearly); a flat heatmap
+    (an untrained model) leaves the image as it is."""
+    high = float(heat.max())
+    if high <= 0 or float(heat.min()) >= high * (1 - 1e-6):
+        return image
+    level = np.clip(1.0 + np.log10(np.maximum(heat, high * 1e-12) / high) / decades, 0.0, 1.0)
     stops = np.linspace(0.0, 1.0, len(_RAMP))
     color = np.stack([np.interp(level, stops, _RAMP[:, c]) for c in range(3)], axis=-1)
-    alpha = strength * np.sqrt(level)[..., None]  # sqrt: the tails of a peaked softmax stay visible
+    alpha = strength * level[..., None]
     return (image * (1 - alpha) + color * alpha).astype(np.uint8)

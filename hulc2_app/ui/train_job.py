@@ -74,7 +74,7 @@ class TrainingJob:
         self.result: dict | None = None
         self.started = time.time()
         self._cancelled = False
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", TQDM_DISABLE="1")  # no progress-bar noise in the log
         self._process = subprocess.Popen(options.argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                          env=env, start_new_session=True)
         try:

@@ -36,13 +36,14 @@ class TrainTab:
         self.progress = server.gui.add_progress_bar(0.0, color="teal")
         self.status = server.gui.add_markdown("No training running.")
         self.loss_plot = server.gui.add_uplot(
-            (np.zeros(0), np.zeros(0)), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c"}),
-            title="Training loss", scales={"x": {"time": False}}, aspect=2.0)
+            (np.zeros(0), np.zeros(0)), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
+            title="Training loss", scales={"x": {"time": False, "auto": True}, "y": {"auto": True}}, aspect=2.0)
         self.metric_plot = server.gui.add_uplot(
             (np.zeros(0), np.zeros(0), np.zeros(0)),
-            ({"label": "epoch"}, {"label": "val px", "stroke": "#1c7ed6", "scale": "px"},
-             {"label": "val cm", "stroke": "#f08c00", "scale": "cm"}),
-            title="Validation error (held-out paraphrases)", scales={"x": {"time": False}, "px": {}, "cm": {}},
+            ({"label": "epoch"}, {"label": "val px", "stroke": "#1c7ed6", "scale": "px", "width": 2},
+             {"label": "val cm", "stroke": "#f08c00", "scale": "cm", "width": 2}),
+            title="Validation error (held-out paraphrases)",
+            scales={"x": {"time": False, "auto": True}, "px": {"auto": True}, "cm": {"auto": True}},
             axes=({}, {"scale": "px", "label": "px"}, {"scale": "cm", "side": 1, "label": "cm"}), aspect=2.0)
         self.log = server.gui.add_markdown("")
         with server.gui.add_folder("Runs"):
