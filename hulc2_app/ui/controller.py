@@ -323,16 +323,15 @@ class AppController:
         return self.store.coverage(self.opened.recording_id)
 
     # ---------------------------------------------------------------- training
-    def start_training(self, options: TrainOptions | None = None, **form) -> TrainingJob:
-        """Launch `train affordance` on this app's recordings as a child process (one job at a time)."""
+    def start_training(self, name: str = "", **form) -> TrainingJob:
+        """Launch `train affordance` on this app's recordings as a child process (one job at a time);
+        form holds TrainOptions' other fields."""
         if self.job is not None and self.job.running:
             raise UserError(f"training {self.job.name} is still running; cancel it or wait")
-        if options is None:
-            name = " ".join(str(form.pop("name", "") or "").split()).replace(" ", "-")
-            name = name or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
-            if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
-                raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
-            options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
+        name = "-".join(str(name or "").split()) or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
+        if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
+            raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
+        options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
         if not 0 < options.data_fraction <= 1 or options.epochs < 1 or (options.minutes or 0) < 0:
             raise UserError("data fraction must be in (0, 1], epochs at least 1 and minutes not negative")
         if not self.store.windows():
