@@ -1,6 +1,8 @@
 import json
+import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -128,6 +130,38 @@ def test_counterfactual_instructions_recolour_the_named_object():
     assert counterfactuals("open the drawer") == [] and counterfactuals("the red drawer") == []
 
 
+def test_colour_swap_recolours_red_and_blue_objects_and_words_together(physics_env):
+    from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours, swap_matrix
+    from hulc2_app.affordance.train import _batch
+
+    assert colour_swapped("press the red button to switch the blue light on") == (
+        "press the blue button to switch the red light on")
+    assert colour_swapped("lift the pink block") == "lift the pink block"
+    model = physics_env.model
+    red, blue, pink, wood, green = (model.mat_rgba[model.material(name).id, :3]
+                                    for name in ("red", "blue", "pink", "wood", "button_green"))
+    np.testing.assert_allclose(swap_matrix() @ swap_matrix(), np.eye(3), atol=1e-6)  # twice: the image back
+    colours = torch.tensor(np.stack([red, 0.5 * blue, pink, wood, green, np.ones(3)]), dtype=torch.float32)
+    swapped = swap_colours(colours.T[None, :, :, None])[0, :, :, 0].T.numpy()
+    np.testing.assert_allclose(swapped[:2], [blue, 0.5 * red], atol=1e-5)  # shaded colours swap too
+    np.testing.assert_allclose(swapped[2:], colours[2:].numpy(), atol=1e-6)  # pink, wood, green, white stay
+
+    class Frames:  # a red pixel in each of two 4x4 images; the second is shown swapped
+        image_size = 4
+
+        def images(self, samples, index):
+            out = np.full((len(index), 4, 4, 3), 180, np.uint8)
+            out[:, 1, 2] = (217, 31, 26)
+            return out
+
+    samples = SimpleNamespace(uv=np.zeros((2, 2), np.float32), depth=np.ones(2, np.float32))
+    image, *_ = _batch(Frames(), samples, np.arange(2), ["a", "b"], {"a": np.zeros(3), "b": np.zeros(3)}, 1.0, 1.0,
+                       swap=np.array([False, True]))
+    assert image[0, 0, 1, 2] > 0.8 and image[0, 2, 1, 2] < 0.15  # red stays red
+    assert image[1, 2, 1, 2] > 0.8 and image[1, 0, 1, 2] < 0.15  # red turned blue
+    assert torch.equal(image[0, :, 0, 0], image[1, :, 0, 0])  # grey untouched
+
+
 def test_counterfactual_loss_wants_the_named_instruction_likelier_at_the_label():
     from hulc2_app.affordance.model import counterfactual_loss
 
@@ -137,3 +171,28 @@ def test_counterfactual_loss_wants_the_named_instruction_likelier_at_the_label()
     elsewhere[0, 5, 28] = 10.0
     right, wrong = counterfactual_loss(at_label, elsewhere, uv), counterfactual_loss(elsewhere, at_label, uv)
     assert right < 0.01 and wrong > 5.0
+
+
+def _toy_data(samples: int = 8):
+    from hulc2_app.affordance.dataset import AffordanceData, Samples
+
+    frames = np.random.default_rng(0).integers(0, 255, (samples, 64, 64, 3), dtype=np.uint8)
+    part = Samples(np.zeros(samples, int), np.arange(samples), np.full((samples, 2), 100.0, np.float32),
+                   np.ones(samples, np.float32), ["open the drawer"] * samples, np.arange(samples),
+                   [("open the drawer",)] * samples)
+    return AffordanceData([{"rgb_static": frames}], ["toy"], part, part, 64)
+
+
+def test_validation_runs_every_few_steps_and_within_the_budget(tmp_path):
+    from hulc2_app.affordance.train import TrainConfig, train
+
+    data = _toy_data()
+    embeddings = {"open the drawer": np.zeros(384, np.float32)}
+    config = TrainConfig(epochs=25, batch_size=8, model=TINY)  # one step per epoch
+    train(data, embeddings, tmp_path / "steps", config, "toy", log=open(os.devnull, "w"))
+    epochs = [json.loads(line)["epoch"] for line in (tmp_path / "steps" / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == [*range(2, 25, 2), 25], "about ten validations a run, and one after the last epoch"
+
+    budget = TrainConfig(epochs=25, batch_size=8, model=TINY, minutes=1e-4)
+    best = train(data, embeddings, tmp_path / "budget", budget, "toy", log=open(os.devnull, "w"))
+    assert best["epoch"] == 1 and (tmp_path / "budget" / "model.pt").exists(), "validated before stopping"

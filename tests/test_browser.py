@@ -205,13 +205,17 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
              == (2, 0, "64", "8"), what="the form values")
     app.train.val_fraction.value = 0.45  # the one small recording needs a larger validation share than 0.2
     page.get_by_role("button", name="Start training").click()
-    job = wait_for(lambda: app.controller.job, what="the job to start")
+    job = wait_for(lambda: app.controller.models.job, what="the job to start")
     page.get_by_text("Finished", exact=True).wait_for(timeout=300000)
     assert job.state == "done" and job.progress == 1.0 and len(job.evals) == 2
     wait_for(lambda: page.get_by_role("progressbar").evaluate_all(
         "bars => bars.some(b => b.getAttribute('aria-valuenow') === '100' && b.offsetParent !== null)"),
         what="the progress bar at 100%")
-    assert page.locator(".uplot").count() >= 2, "the loss and metric plots"
+    plots = page.locator(".uplot:visible canvas")
+    assert plots.count() >= 2, "the loss and metric plots"
+    for index, (stroke, what) in enumerate((((214, 51, 108), "loss"), ((28, 126, 214), "validation px"))):
+        drawn = _pixels(plots.nth(index).screenshot()).astype(int)
+        assert (np.abs(drawn - stroke).sum(axis=-1) < 60).sum() > 20, f"no {what} curve drawn"
     page.get_by_text("epoch 2:").first.wait_for(timeout=10000)
     _shot(page, "train", tmp_path)
 
@@ -229,7 +233,7 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     page.get_by_role("combobox", name="Run").click()
     page.get_by_role("option").filter(has_text="demo-affordance").click()
     page.get_by_role("button", name="Use for predictions").click()
-    wait_for(lambda: app.controller.active_run().name == "demo-affordance", what="the demo to become active")
+    wait_for(lambda: app.controller.models.active_run().name == "demo-affordance", what="the demo to become active")
     page.get_by_role("tab", name="Affordance").click()
     page.get_by_role("button", name="Predict").click()
     wait_for(lambda: app.affordance.view.run.name == "demo-affordance", what="a prediction by the demo")

@@ -44,18 +44,18 @@ def test_predicting_without_a_model_says_what_to_do(app):
 
 def test_a_training_job_runs_to_the_end_and_its_model_predicts(app, recorded):
     seen = []
-    app.job_listeners.append(lambda job: seen.append((job.state, job.progress)))
-    job = app.start_training(name="tiny", **TINY)
+    app.models.job_listeners.append(lambda job: seen.append((job.state, job.progress)))
+    job = app.models.start_training(name="tiny", **TINY)
     with pytest.raises(UserError, match="still running"):
-        app.start_training(name="other", **TINY)
+        app.models.start_training(name="other", **TINY)
     assert job.wait(300) == "done", list(job.log)
     assert job.progress == 1.0 and job.losses and len(job.evals) == 1 and job.result["best"]
     assert seen[-1] == ("done", 1.0) and any(state == "running" for state, _ in seen)
-    runs = app.runs()
+    runs = app.models.runs()
     assert [r.name for r in runs] == ["tiny"] and runs[0].usable and len(runs[0].history) == 1
-    assert app.active_run().name == "tiny"  # the newest usable run, until one is chosen
+    assert app.models.active_run().name == "tiny"  # the newest usable run, until one is chosen
     with pytest.raises(UserError, match="exists"):
-        app.start_training(name="tiny", **TINY)
+        app.models.start_training(name="tiny", **TINY)
 
     live = app.predict_affordance("  lift the   red block ")
     assert live.text == "lift the red block" and live.frame is None and live.label is None
@@ -82,12 +82,12 @@ def test_a_failing_job_shows_its_error_and_cancel_stops_a_job(app, tmp_path):
     assert job.wait(120) == "failed"
     assert "no affordance labels" in job.error, job.error
 
-    long = app.start_training(name="long", epochs=500, size=64, width=8, val_fraction=0.45)
+    long = app.models.start_training(name="long", epochs=500, size=64, width=8, val_fraction=0.45)
     _wait(lambda: long.losses, what="the first training step")
-    app.cancel_training()
+    app.models.cancel_training()
     assert long.wait(30) == "cancelled"
     with pytest.raises(UserError, match="no training"):
-        app.cancel_training()
+        app.models.cancel_training()
 
 
 def test_runs_folder_active_choice_and_bad_checkpoints(tmp_path):

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours
 from hulc2_app.affordance.counterfactual import counterfactuals
 from hulc2_app.affordance.dataset import STATIC_PIXELS, AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet, affordance_loss, counterfactual_loss
@@ -35,6 +36,11 @@ class TrainConfig:
     val_fraction: float = 0.2
     shift_pad: int = 8  # random-shift augmentation: pad by this many pixels, crop back at random
     counterfactual_weight: float = 0.1  # 0 turns the counterfactual loss off (counterfactual.py)
+    colour_swap: float = 0.5  # share of training samples shown with red and blue exchanged (colour_swap.py)
+    # validate after an epoch once this many steps have passed since the last validation (and at
+    # least ~10 times a run): a pass over the validation split costs about 40 s on 2 cores, which
+    # would eat most of the budget if small datasets validated after each of their short epochs
+    eval_every_steps: int = 100
     target_pixel_error: float = 8.0  # REFERENCE.md's targets, which scale the two errors in selection_score
     target_depth_error_m: float = 0.03
     seed: int = 0
@@ -43,9 +49,14 @@ class TrainConfig:
 
 def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, texts: list[str],
            embeddings: dict[str, np.ndarray], depth_mean: float, depth_std: float,
-           rng: np.random.Generator | None = None, shift_pad: int = 0) -> tuple[torch.Tensor, ...]:
+           rng: np.random.Generator | None = None, shift_pad: int = 0, swap: np.ndarray | None = None
+           ) -> tuple[torch.Tensor, ...]:
+    """(image, language, label pixel, normalised depth) tensors; rows in `swap` are shown colour-swapped
+    (their texts must be colour_swapped already)."""
     scale = data.image_size / STATIC_PIXELS
     image = torch.from_numpy(data.images(samples, index)).permute(0, 3, 1, 2).float() / 255.0
+    if swap is not None and swap.any():
+        image[swap] = swap_colours(image[swap])
     language = torch.from_numpy(np.stack([embeddings[t] for t in texts]))
     uv = torch.from_numpy(samples.uv[index] * scale)
     if rng is not None and shift_pad > 0:
@@ -88,13 +99,20 @@ def evaluate(model: AffordanceNet, data: AffordanceData, samples: Samples, embed
 
 
 def texts_to_embed(data: AffordanceData) -> list[str]:
-    """Every instruction training and validation use, with the counterfactual ones."""
+    """Every instruction training and validation use, with the colour-swapped and counterfactual ones."""
     train = {t for options in data.train.paraphrases for t in options}
+    train |= {colour_swapped(t) for t in train}
     return sorted(train | set(data.val.text) | {c for t in train for c in counterfactuals(t)})
 
 
 def _pick(options: tuple[str, ...], rng: np.random.Generator) -> str:
     return options[rng.integers(len(options))] if len(options) > 1 else options[0]
+
+
+def _choose_swaps(texts: list[str], share: float, rng: np.random.Generator) -> tuple[list[str], np.ndarray]:
+    """Pick about `share` of the rows to show colour-swapped; returns their new texts and the row mask."""
+    mask = rng.random(len(texts)) < share
+    return [colour_swapped(t) if m else t for t, m in zip(texts, mask, strict=True)], mask
 
 
 def _counterfactual_batch(texts: list[str], embeddings: dict[str, np.ndarray], rng: np.random.Generator
@@ -123,7 +141,7 @@ def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: T
     optimiser.zero_grad()
     loss.backward()
     optimiser.step()
-    return float(loss), float(heat), float(depth_loss)
+    return loss.item(), heat.item(), depth_loss.item()
 
 
 def selection_score(metrics: dict, config: TrainConfig) -> float:
@@ -134,7 +152,8 @@ def selection_score(metrics: dict, config: TrainConfig) -> float:
 
 def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Path, config: TrainConfig,
           language_model: str, log=sys.stdout) -> dict:
-    """Train, evaluating each epoch; the model with the best selection_score is kept."""
+    """Train, validating every eval_every_steps (at epoch ends); the model with the best selection_score
+    is kept. With a minutes budget no epoch starts that would end, validated, past it."""
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     out = Path(out)
@@ -148,31 +167,42 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             "model": config.model.to_dict(), "train_samples": len(data.train), "val_samples": len(data.val)}
     (out / "config.json").write_text(json.dumps(meta, indent=2))
     best: dict = {}
-    history: list[dict] = []
     started = time.perf_counter()
     steps_per_epoch = max(1, len(data.train) // config.batch_size)
     total = config.epochs * steps_per_epoch
     step = 0
+    eval_interval = min(config.eval_every_steps, max(1, total // 10))
+    since_eval, epoch_s, eval_s = 0, 0.0, 0.0
     with open(out / "metrics.jsonl", "w") as metrics_file:
         for epoch in range(1, config.epochs + 1):
+            epoch_started = time.perf_counter()
             order = rng.permutation(len(data.train))
             losses = []
             for b in range(steps_per_epoch):
                 index = order[b * config.batch_size:(b + 1) * config.batch_size]
-                texts = [_pick(data.train.paraphrases[i], rng) for i in index]
+                texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
+                                            config.colour_swap, rng)
                 image, language, uv, depth = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std,
-                                                    rng, config.shift_pad)
+                                                    rng, config.shift_pad, swap)
                 rows, other = _counterfactual_batch(texts, embeddings, rng)
                 loss, heat, depth_loss = train_step(model, optimiser, config, image, language, uv, depth, rows, other)
                 losses.append(float(loss))
                 step += 1
-                elapsed = time.perf_counter() - started
                 print(json.dumps({"event": "step", "step": step, "total": total, "epoch": epoch,
                                   "loss": loss, "heatmap_loss": heat, "depth_loss": depth_loss,
-                                  "elapsed_s": elapsed}), file=log, flush=True)
+                                  "elapsed_s": time.perf_counter() - started}), file=log, flush=True)
+            epoch_s = time.perf_counter() - epoch_started
+            since_eval += steps_per_epoch
+            # stop when another epoch and its validation would end past the budget, validating first
+            over = (config.minutes is not None
+                    and time.perf_counter() - started + epoch_s + eval_s > config.minutes * 60)
+            if not (since_eval >= eval_interval or epoch == config.epochs or over):
+                continue
+            since_eval, eval_started = 0, time.perf_counter()
             metrics = {"epoch": epoch, "step": step, "train_loss": float(np.mean(losses)),
-                       "elapsed_s": time.perf_counter() - started,
-                       **evaluate(model, data, data.val, embeddings, depth_mean, depth_std)}
+                       **evaluate(model, data, data.val, embeddings, depth_mean, depth_std),
+                       "elapsed_s": time.perf_counter() - started}
+            eval_s = time.perf_counter() - eval_started
             metrics["score"] = selection_score(metrics, config)
             metrics_file.write(json.dumps(metrics) + "\n")
             metrics_file.flush()
@@ -181,8 +211,6 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
                 best = metrics
                 save_weights(model, out / "model.pt")
                 (out / "metrics.json").write_text(json.dumps(best, indent=2))
-            epoch_s = metrics["elapsed_s"] - (history[-1]["elapsed_s"] if history else 0.0)
-            history.append(metrics)
-            if config.minutes is not None and metrics["elapsed_s"] + epoch_s > config.minutes * 60:
-                break  # the next epoch would end past the budget
+            if over:
+                break
     return best

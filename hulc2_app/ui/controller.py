@@ -7,15 +7,13 @@ sim thread. Errors are exceptions with messages meant for the user (the UI shows
 from __future__ import annotations
 
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.affordance.predict import AffordancePredictor, Prediction
-from hulc2_app.affordance.runs import CheckpointError, Run, active_run, list_runs, read_config, set_active
+from hulc2_app.affordance.predict import Prediction
+from hulc2_app.affordance.runs import Run
 from hulc2_app.annotate.store import AnnotationError, AnnotationStore, Window
 from hulc2_app.config import SimConfig
 from hulc2_app.record import schemas
@@ -25,12 +23,11 @@ from hulc2_app.record.recovery import RecoveryResult, recover_all
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.rotations import mat_to_quat, quat_to_mat, top_down, yaw_of
+from hulc2_app.ui.errors import UserError
+from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.sim_loop import SimLoop
-from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 
-
-class UserError(RuntimeError):
-    """Something the user asked for cannot be done; the message says why and what to do."""
+__all__ = ["AffordanceView", "AppController", "FrameLabel", "RecordingRow", "UserError"]
 
 
 @dataclass
@@ -77,14 +74,13 @@ class AffordanceView:
 
 
 class AppController:
-    """Owns the environment (through the sim loop), the recorder, the annotation store, the training
-    job and the affordance model in use."""
+    """Owns the environment (through the sim loop), the recorder and the annotation store; `models`
+    holds the training job and the affordance model in use."""
 
     def __init__(self, recordings: str | Path = "recordings", config: SimConfig = SimConfig(),
                  models: str | Path = "models") -> None:
         self.recordings_dir = Path(recordings)
         self.recordings_dir.mkdir(parents=True, exist_ok=True)
-        self.models_dir = Path(models)
         self.recovered: list[RecoveryResult] = recover_all(self.recordings_dir)
         self.env = PlayTableEnv(config)
         self.loop = SimLoop(self.env)
@@ -96,20 +92,14 @@ class AppController:
         self._open: Recording | None = None
         self._open_frames: list[dict] | None = None
         self._open_labels: dict[int, FrameLabel] | None = None
-        self.job: TrainingJob | None = None
-        self.job_listeners: list[Callable[[TrainingJob], None]] = []  # called from the job's threads
-        self._predictor: AffordancePredictor | None = None
-        self._predictor_key: tuple | None = None
-        self._encoder = None
-        self._predict_lock = threading.Lock()
+        self.models = ModelsController(models, self.recordings_dir, self.store)
         self._live_calibration = None
 
     def start(self) -> None:
         self.loop.start()
 
     def close(self) -> None:
-        if self.job is not None:
-            self.job.cancel()
+        self.models.close()
         if self._session is not None:
             self.stop_recording()
         self.loop.stop()
@@ -322,91 +312,19 @@ class AppController:
     def coverage(self) -> dict:
         return self.store.coverage(self.opened.recording_id)
 
-    # ---------------------------------------------------------------- training
-    def start_training(self, name: str = "", **form) -> TrainingJob:
-        """Launch `train affordance` on this app's recordings as a child process (one job at a time);
-        form holds TrainOptions' other fields."""
-        if self.job is not None and self.job.running:
-            raise UserError(f"training {self.job.name} is still running; cancel it or wait")
-        name = "-".join(str(name or "").split()) or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
-        if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
-            raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
-        options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
-        if not 0 < options.data_fraction <= 1 or options.epochs < 1 or (options.minutes or 0) < 0:
-            raise UserError("data fraction must be in (0, 1], epochs at least 1 and minutes not negative")
-        if not self.store.windows():
-            raise UserError("no annotated windows yet: annotate recordings (Recordings tab or `annotate auto`) first")
-        self.models_dir.mkdir(parents=True, exist_ok=True)
-        self.job = TrainingJob(options, on_change=self._on_job_change)
-        return self.job
-
-    def cancel_training(self) -> None:
-        if self.job is None or not self.job.running:
-            raise UserError("no training is running")
-        self.job.cancel()
-
-    def _on_job_change(self, job: TrainingJob) -> None:
-        for listener in list(self.job_listeners):
-            listener(job)
-
-    def runs(self) -> list[Run]:
-        return list_runs(self.models_dir)
-
-    def active_run(self) -> Run | None:
-        return active_run(self.models_dir)
-
-    def set_active_run(self, name: str) -> Run:
-        try:
-            return set_active(self.models_dir, name)
-        except CheckpointError as exc:
-            raise UserError(str(exc)) from None
-
     # ---------------------------------------------------------------- affordances
-    def _affordance_predictor(self) -> tuple[AffordancePredictor, Run]:
-        """The active run's model, reloaded when the active run or its weights change."""
-        run = self.active_run()
-        if run is None:
-            raise UserError("no trained affordance model yet: train one in the Train tab "
-                            "(or `hulc2-app train affordance`)")
-        weights = run.path / "model.pt"
-        key = (str(run.path), weights.stat().st_mtime_ns)
-        if key != self._predictor_key:
-            try:
-                predictor = AffordancePredictor(run.path, encoder=self._shared_encoder(run))
-            except CheckpointError as exc:
-                raise UserError(str(exc)) from None
-            self._predictor, self._predictor_key = predictor, key
-        return self._predictor, run
-
-    def _shared_encoder(self, run: Run):
-        """One sentence encoder for every checkpoint that uses the same language model."""
-        from hulc2_app.language import LanguageModelError, SentenceEncoder
-
-        name = read_config(run.path)["language_model"]
-        if self._encoder is None or self._encoder.name != name:
-            try:
-                self._encoder = SentenceEncoder(name)
-            except LanguageModelError as exc:
-                raise UserError(str(exc)) from None
-        return self._encoder
-
     def predict_affordance(self, text: str, frame: int | None = None) -> AffordanceView:
         """The active model on the live static camera (frame None) or a frame of the open recording."""
         from hulc2_app.annotate.labels import static_calibration
 
-        with self._predict_lock:
-            predictor, run = self._affordance_predictor()
-            if frame is None:
-                rgb = self.loop.obs["rgb_static"]
-                if self._live_calibration is None:  # the static camera never moves
-                    self._live_calibration = self.loop.call(lambda env: env.camera_calibrations()["static"])
-                calibration, label = self._live_calibration, None
-            else:
-                rgb = self.frame(frame)["rgb_static"]
-                calibration = static_calibration(self.opened)
-                label = self.frame_labels().get(int(frame))
-            try:
-                prediction = predictor.predict(rgb, text, calibration)
-            except ValueError as exc:
-                raise UserError(str(exc)) from None
+        if frame is None:
+            rgb = self.loop.obs["rgb_static"]
+            if self._live_calibration is None:  # the static camera never moves
+                self._live_calibration = self.loop.call(lambda env: env.camera_calibrations()["static"])
+            calibration, label = self._live_calibration, None
+        else:
+            rgb = self.frame(frame)["rgb_static"]
+            calibration = static_calibration(self.opened)
+            label = self.frame_labels().get(int(frame))
+        prediction, run = self.models.predict(rgb, text, calibration)
         return AffordanceView(prediction, rgb, run, " ".join(text.split()), frame, label)

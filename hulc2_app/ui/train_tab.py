@@ -15,6 +15,12 @@ LOG_LINES = 12
 STATES = {"running": "Training", "done": "Finished", "failed": "Failed", "cancelled": "Cancelled"}
 
 
+def no_points(series: int) -> tuple[np.ndarray, ...]:
+    """Data for a uPlot with nothing to show yet: one NaN point, which draws nothing. (viser 1.1 never
+    draws a plot that was created with zero-length arrays, even after its data is set.)"""
+    return (np.zeros(1), *(np.full(1, np.nan) for _ in range(series)))
+
+
 class TrainTab:
     def __init__(self, server: viser.ViserServer, controller: AppController) -> None:
         self.server = server
@@ -36,10 +42,10 @@ class TrainTab:
         self.progress = server.gui.add_progress_bar(0.0, color="teal")
         self.status = server.gui.add_markdown("No training running.")
         self.loss_plot = server.gui.add_uplot(
-            (np.zeros(0), np.zeros(0)), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
+            no_points(1), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
             title="Training loss", scales={"x": {"time": False, "auto": True}, "y": {"auto": True}}, aspect=2.0)
         self.metric_plot = server.gui.add_uplot(
-            (np.zeros(0), np.zeros(0), np.zeros(0)),
+            no_points(2),
             ({"label": "epoch"}, {"label": "val px", "stroke": "#1c7ed6", "scale": "px", "width": 2},
              {"label": "val cm", "stroke": "#f08c00", "scale": "cm", "width": 2}),
             title="Validation error (held-out paraphrases)",
@@ -51,12 +57,12 @@ class TrainTab:
             self.use = server.gui.add_button("Use for predictions")
             self.use.on_click(lambda event: self._use(event.client))
             self.table = server.gui.add_markdown("")
-        controller.job_listeners.append(self._on_job)
+        controller.models.job_listeners.append(self._on_job)
         self.refresh_runs()
 
     def refresh_runs(self) -> None:
-        runs = self.controller.runs()
-        active = self.controller.active_run()
+        runs = self.controller.models.runs()
+        active = self.controller.models.active_run()
         self._run_names = {r.label: r.name for r in runs}
         current = self.runs.value
         self.runs.options = tuple(self._run_names) or ("(none)",)
@@ -73,12 +79,12 @@ class TrainTab:
         self.table.content = "\n".join(lines) if runs else "No runs yet in `models/`."
         windows = len(self.controller.store.windows())
         self.data.content = (f"Data: `{self.controller.recordings_dir}` · {windows} annotated windows · "
-                             f"runs go to `{self.controller.models_dir}/`")
+                             f"runs go to `{self.controller.models.models_dir}/`")
 
     def _start(self, client) -> None:
         minutes = float(self.minutes.value)
         try:
-            job = self.controller.start_training(
+            job = self.controller.models.start_training(
                 name=self.name.value, data_fraction=float(self.fraction.value), epochs=int(self.epochs.value),
                 minutes=minutes if minutes > 0 else None, size=int(self.size.value), width=int(self.width.value),
                 val_fraction=float(self.val_fraction.value))
@@ -86,11 +92,12 @@ class TrainTab:
             notify_error(client, exc)
             return
         self.start.disabled, self.cancel.disabled = True, False
+        self.loss_plot.data, self.metric_plot.data = no_points(1), no_points(2)  # the previous run's curves go
         self._on_job(job)
 
     def _cancel(self, client) -> None:
         try:
-            self.controller.cancel_training()
+            self.controller.models.cancel_training()
         except UserError as exc:
             notify_error(client, exc)
 
@@ -100,7 +107,7 @@ class TrainTab:
             notify_error(client, UserError("no run to use yet: train one first"))
             return
         try:
-            self.controller.set_active_run(name)
+            self.controller.models.set_active_run(name)
         except UserError as exc:
             notify_error(client, exc)
             return

@@ -1,0 +1,69 @@
+"""`hulc2-app` sub-commands. `serve` (the default) starts the browser app; the rest run headless.
+
+Each module here holds one group of commands, their arguments beside their handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+# Offscreen rendering through EGL (Mesa on a CPU) unless the user chose another backend; set before
+# any command module imports MuJoCo.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from hulc2_app.cli import affordance, data, serve, sim  # noqa: E402
+from hulc2_app.cli.common import Handler, UsageError  # noqa: E402
+
+_GROUPS = (serve, sim, data, affordance)
+
+
+def _parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
+    parser = argparse.ArgumentParser(prog="hulc2-app", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command")
+    handlers: dict[str, Handler] = {}
+
+    def add(name: str, help_text: str, handler: Handler) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+        handlers[name] = handler
+        return p
+
+    for group in _GROUPS:
+        group.add_commands(add)
+    return parser, handlers
+
+
+def _print_human(result: dict) -> None:
+    for key, value in result.items():
+        if isinstance(value, (list, dict)) and len(json.dumps(value)) > 200:
+            value = f"<{len(value)} entries; use --json>"
+        print(f"{key}: {value}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["serve", *argv]  # serve is the default command: `hulc2-app --port 9000`
+    parser, handlers = _parser()
+    args = parser.parse_args(argv)
+    command = args.command
+    try:
+        result = handlers[command](args)
+    except UsageError as exc:
+        print(f"hulc2-app {command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hulc2-app {command}: interrupted", file=sys.stderr)
+        return 130
+    if result is None:
+        return 0
+    if args.json:
+        print(json.dumps(result, indent=2, default=float))
+    else:
+        _print_human(result)
+    return 0

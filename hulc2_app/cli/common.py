@@ -1,0 +1,30 @@
+"""What the command modules share: the usage error, the simulator and the annotation store."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable
+from typing import Any
+
+Handler = Callable[[argparse.Namespace], Any]
+AddCommand = Callable[[str, str, Handler], argparse.ArgumentParser]
+
+
+class UsageError(Exception):
+    """Bad command-line input; printed without a traceback."""
+
+
+def open_env(render: bool):
+    """The play table, rendering the cameras or not."""
+    from hulc2_app.config import SimConfig
+    from hulc2_app.sim.env import PlayTableEnv
+
+    return PlayTableEnv(SimConfig(render=render))
+
+
+def open_store(recordings: str):
+    """The annotation database of a recordings folder."""
+    from hulc2_app.annotate.store import AnnotationStore
+
+    return AnnotationStore(os.path.join(recordings, "annotations.sqlite3"))

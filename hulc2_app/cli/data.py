@@ -1,0 +1,126 @@
+"""Commands on recorded data: collecting, inspecting, recovering, annotating, caching, labelling."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from hulc2_app.cli.common import AddCommand, UsageError, open_store
+
+
+def _collect(args: argparse.Namespace) -> dict:
+    from hulc2_app.record.collect import collect
+
+    if args.minutes <= 0:
+        raise UsageError("--minutes must be positive")
+    if args.workers < 1:
+        raise UsageError("--workers must be at least 1")
+    report = collect(args.minutes, args.workers, args.out, args.seed, show_progress=not args.quiet)
+    from hulc2_app.config import SimConfig
+
+    return report.to_dict(SimConfig().control_hz)
+
+
+def _info(args: argparse.Namespace) -> dict:
+    from hulc2_app.record.reader import inspect
+
+    if not os.path.exists(args.path):
+        raise UsageError(f"{args.path} does not exist")
+    return inspect(args.path, verify=True).to_dict()
+
+
+def _recover(args: argparse.Namespace) -> dict:
+    from hulc2_app.record.recorder import RecordingError
+    from hulc2_app.record.recovery import recover, recover_all
+
+    try:
+        results = recover_all(args.path) if os.path.isdir(args.path) else [recover(args.path)]
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    return {"recovered": [r.__dict__ for r in results]}
+
+
+def _annotate(args: argparse.Namespace) -> dict:
+    from hulc2_app.annotate.auto import auto_annotate, scan
+
+    if not os.path.isdir(args.recordings):
+        raise UsageError(f"no recordings folder at {args.recordings}")
+    store = open_store(args.recordings)
+    if args.action == "auto":
+        try:
+            return auto_annotate(args.recordings, store, fraction=args.fraction, seed=args.seed).to_dict()
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    scan(args.recordings, store)
+    if args.action == "stats":
+        return store.coverage()
+    if not args.out:
+        raise UsageError("annotate export needs --out PATH")
+    path = store.export_calvin(args.out) if args.format == "calvin" else store.export_json(args.out)
+    return {"exported": str(path), "windows": len(store.windows())}
+
+
+def _cache(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    from hulc2_app.record.cache import CacheConfig, build_cache
+    from hulc2_app.record.recorder import RecordingError
+    from hulc2_app.record.schemas import FINAL_SUFFIX
+
+    paths = sorted(p for p in os.listdir(args.recordings) if p.endswith(FINAL_SUFFIX))
+    config = CacheConfig(args.static_size, args.gripper_size)
+    built, skipped = [], []
+    for name in tqdm(paths, desc="cache", unit="recording", file=sys.stderr, disable=args.quiet):
+        try:
+            cached = build_cache(os.path.join(args.recordings, name), os.path.join(args.recordings, ".cache"), config)
+            built.append({"recording": name, "frames": cached.frames, "folder": str(cached.folder)})
+        except RecordingError as exc:
+            skipped.append({"recording": name, "problem": str(exc)})
+    return {"built": built, "skipped": skipped}
+
+
+def _labels(args: argparse.Namespace) -> dict:
+    from hulc2_app.annotate.auto import scan
+    from hulc2_app.annotate.labels import extract_all
+
+    if not os.path.isdir(args.recordings):
+        raise UsageError(f"no recordings folder at {args.recordings}")
+    if args.horizon < 1:
+        raise UsageError("--horizon must be at least 1 frame")
+    store = open_store(args.recordings)
+    scan(args.recordings, store)
+    labels = extract_all(args.recordings, store, args.horizon)
+    out = args.out or os.path.join(args.recordings, "affordance_labels.npz")
+    labels.save(out)
+    return {"saved": out, **labels.stats()}
+
+
+def add_commands(add: AddCommand) -> None:
+    """Register this group's commands and their arguments."""
+    p = add("collect", "scripted play recorded to MCAP by parallel workers (one file per worker)", _collect)
+    p.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in total")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default="recordings")
+    p.add_argument("--seed", type=int, default=0)
+    p = add("info", "summary of a recording (frames, duration, channels, damaged or not)", _info)
+    p.add_argument("path")
+    p = add("recover", "recover an unfinished or damaged recording (or every unfinished one in a folder)", _recover)
+    p.add_argument("path")
+    p = add("annotate", "language annotations: auto-annotate, coverage statistics, export", _annotate)
+    p.add_argument("action", choices=("auto", "stats", "export"))
+    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--fraction", type=float, default=0.01, help="annotated windows per frame (CALVIN: 0.01)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--format", choices=("calvin", "json"), default="calvin")
+    p.add_argument("--out", help="export file (.npy for calvin, .json for json)")
+    p = add("labels", "affordance labels: where the gripper closed, for the annotated frames before it", _labels)
+    p.add_argument("action", choices=("extract",))
+    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--horizon", type=int, default=30, help="frames labelled before each interaction (2 s)")
+    p.add_argument("--out", help="output .npz (default: <recordings>/affordance_labels.npz)")
+    p = add("cache", "build the training cache (numpy memmaps) of every recording", _cache)
+    p.add_argument("action", choices=("build",))
+    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--static-size", type=int, default=128)
+    p.add_argument("--gripper-size", type=int, default=84)

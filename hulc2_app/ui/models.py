@@ -1,0 +1,134 @@
+"""ModelsController: the app's side of models/ — the training job, the runs, the active checkpoint and
+the affordance model it loads (what the Train and Affordance tabs call).
+
+"Follow the live camera" predicts twice a second, so the active run is looked up from folder
+modification times and only re-read (config and metrics of every run) when one of them changes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from hulc2_app.affordance.predict import AffordancePredictor, Prediction
+from hulc2_app.affordance.runs import ACTIVE_FILE, CheckpointError, Run, active_run, list_runs, read_config, set_active
+from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.ui.errors import UserError
+from hulc2_app.ui.train_job import TrainingJob, TrainOptions
+
+
+class ModelsController:
+    """One training job at a time and the affordance predictor of the active run."""
+
+    def __init__(self, models_dir: str | Path, recordings_dir: str | Path, store: AnnotationStore) -> None:
+        self.models_dir = Path(models_dir)
+        self.recordings_dir = Path(recordings_dir)
+        self.store = store
+        self.job: TrainingJob | None = None
+        self.job_listeners: list[Callable[[TrainingJob], None]] = []  # called from the job's threads
+        self._predictor: AffordancePredictor | None = None
+        self._predictor_key: tuple | None = None
+        self._encoder = None
+        self._active: tuple[tuple, Run | None] | None = None
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        if self.job is not None:
+            self.job.cancel()
+
+    # ---------------------------------------------------------------- training
+    def start_training(self, name: str = "", **form) -> TrainingJob:
+        """Launch `train affordance` on this app's recordings as a child process (one job at a time);
+        form holds TrainOptions' other fields."""
+        if self.job is not None and self.job.running:
+            raise UserError(f"training {self.job.name} is still running; cancel it or wait")
+        name = "-".join(str(name or "").split()) or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
+        if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
+            raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
+        options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
+        if not 0 < options.data_fraction <= 1 or options.epochs < 1 or (options.minutes or 0) < 0:
+            raise UserError("data fraction must be in (0, 1], epochs at least 1 and minutes not negative")
+        if not self.store.windows():
+            raise UserError("no annotated windows yet: annotate recordings (Recordings tab or `annotate auto`) first")
+        self.models_dir.mkdir(parents=True, exist_ok=True)
+        self.job = TrainingJob(options, on_change=self._on_job_change)
+        return self.job
+
+    def cancel_training(self) -> None:
+        if self.job is None or not self.job.running:
+            raise UserError("no training is running")
+        self.job.cancel()
+
+    def _on_job_change(self, job: TrainingJob) -> None:
+        for listener in list(self.job_listeners):
+            listener(job)
+
+    # ---------------------------------------------------------------- runs
+    def runs(self) -> list[Run]:
+        return list_runs(self.models_dir)
+
+    def active_run(self) -> Run | None:
+        """The run predictions use (runs.active_run), re-read only when models/ changed."""
+        key = self._folder_times()
+        if self._active is None or self._active[0] != key:
+            self._active = (key, active_run(self.models_dir))
+        return self._active[1]
+
+    def _folder_times(self) -> tuple:
+        """Modification times of models/, active.json and each run folder and its kept weights: a run
+        appearing, finishing an evaluation or being chosen changes one of them."""
+        if not self.models_dir.is_dir():
+            return ()
+        paths = [self.models_dir, self.models_dir / ACTIVE_FILE]
+        for folder in sorted(p for p in self.models_dir.iterdir() if p.is_dir()):
+            paths += [folder, folder / "model.pt", folder / "metrics.json"]
+        return tuple((str(p), p.stat().st_mtime_ns) for p in paths if p.exists())
+
+    def set_active_run(self, name: str) -> Run:
+        try:
+            return set_active(self.models_dir, name)
+        except CheckpointError as exc:
+            raise UserError(str(exc)) from None
+
+    # ---------------------------------------------------------------- affordances
+    def predict(self, rgb: np.ndarray, text: str, calibration: CameraCalibration) -> tuple[Prediction, Run]:
+        """The active run's prediction for an instruction on a static-camera image."""
+        with self._lock:
+            predictor, run = self._affordance_predictor()
+            try:
+                return predictor.predict(rgb, text, calibration), run
+            except ValueError as exc:
+                raise UserError(str(exc)) from None
+
+    def _affordance_predictor(self) -> tuple[AffordancePredictor, Run]:
+        """The active run's model, reloaded when the active run or its weights change."""
+        run = self.active_run()
+        if run is None:
+            raise UserError("no trained affordance model yet: train one in the Train tab "
+                            "(or `hulc2-app train affordance`)")
+        weights = run.path / "model.pt"
+        key = (str(run.path), weights.stat().st_mtime_ns)
+        if key != self._predictor_key:
+            try:
+                predictor = AffordancePredictor(run.path, encoder=self._shared_encoder(run))
+            except CheckpointError as exc:
+                raise UserError(str(exc)) from None
+            self._predictor, self._predictor_key = predictor, key
+        return self._predictor, run
+
+    def _shared_encoder(self, run: Run):
+        """One sentence encoder for every checkpoint that uses the same language model."""
+        from hulc2_app.language import LanguageModelError, SentenceEncoder
+
+        name = read_config(run.path)["language_model"]
+        if self._encoder is None or self._encoder.name != name:
+            try:
+                self._encoder = SentenceEncoder(name)
+            except LanguageModelError as exc:
+                raise UserError(str(exc)) from None
+        return self._encoder
