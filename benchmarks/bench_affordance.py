@@ -3,8 +3,9 @@
 Run: python benchmarks/bench_affordance.py  (the default model and a half-size one; medians)
 
 Training steps are train.train_step as `train affordance` runs it, half the batch with a recoloured
-instruction (the share in auto-annotated play). Inference is AffordancePredictor.predict on a 200x200
-frame: resize, model, heatmap softmax at 200 px, deprojection.
+instruction (the share in auto-annotated play), after colour-swapping half the images (the default).
+Inference is AffordancePredictor.predict on a 200x200 frame: resize, model, heatmap softmax at 200 px,
+deprojection.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hulc2_app.affordance.colour_swap import swap_colours
 from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
@@ -50,6 +52,7 @@ def main() -> None:
         times = []
         for _ in range(12):
             start = time.perf_counter()
+            image[::2] = swap_colours(image[::2])
             train_step(model, optimiser, TrainConfig(model=config), image, language, uv, depth, rows, other)
             times.append(time.perf_counter() - start)
         train_rate = BATCH / float(np.median(times[2:]))

@@ -24,6 +24,10 @@ class AffordanceConfig:
     decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 16)  # the reference's (512, ..., 32) at width 64
     conditioned_blocks: int = 3
     depth_hidden: int = 256
+    # True: the depth MLP also reads where the object is (the label pixel in training, the argmax when
+    # predicting); False is the reference's head (README: it did not measure better yet)
+    depth_from_pixel: bool = False
+    depth_log_sigma_min: float = -6.0  # floor of the predicted log sigma (normalised depth units)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -112,21 +116,23 @@ class AffordanceNet(nn.Module):
             [nn.Linear(config.language_hidden, c) for c in config.decoder_channels[: config.conditioned_blocks]])
         self.head = nn.Conv2d(cin, 1, 3, 1, 1)
         bottleneck = c[4] * (config.image_size // 32) ** 2
-        self.depth1 = nn.Linear(bottleneck + config.language_hidden, config.depth_hidden)
+        self.depth1 = nn.Linear(bottleneck + config.language_hidden + 2 * config.depth_from_pixel, config.depth_hidden)
         self.depth2 = nn.Linear(config.depth_hidden + config.language_hidden, 2)
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, image: torch.Tensor, language: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.decode(self.encode(image), language)
+    def forward(self, image: torch.Tensor, language: torch.Tensor, where: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.decode(self.encode(image), language, where)
 
     def encode(self, image: torch.Tensor) -> list[torch.Tensor]:
         """The image features (stem and four stages); they do not depend on the instruction."""
         return self.encoder((image - self.mean) / self.std)
 
-    def decode(self, features: list[torch.Tensor], language: torch.Tensor
+    def decode(self, features: list[torch.Tensor], language: torch.Tensor, where: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings."""
+        """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings; the depth is
+        the one at `where` (B, 2 pixels (u, v) of the model's image), by default the heatmap's argmax."""
         stem, l1, l2, l3, l4 = features
         lang = F.relu(self.language(language))
         x = l4
@@ -135,9 +141,16 @@ class AffordanceNet(nn.Module):
             if i < len(self.film):  # language multiplies the features, tiled over H x W
                 x = x * self.film[i](lang)[:, :, None, None]
         logits = self.head(x).squeeze(1)
-        h = F.relu(self.depth1(torch.cat([l4.flatten(1), lang], dim=1)))
+        inputs = [l4.flatten(1), lang]
+        if self.config.depth_from_pixel:
+            size = logits.shape[-1]
+            if where is None:
+                flat = logits.detach().flatten(1).argmax(dim=1)
+                where = torch.stack([flat % size, flat // size], dim=1) + 0.5  # the pixel's centre
+            inputs.append(where.to(lang.dtype) / size * 2.0 - 1.0)
+        h = F.relu(self.depth1(torch.cat(inputs, dim=1)))
         mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)
-        return logits, mu, log_sigma.clamp(-6.0, 3.0)
+        return logits, mu, log_sigma.clamp(self.config.depth_log_sigma_min, 3.0)
 
 
 def affordance_loss(logits: torch.Tensor, mu: torch.Tensor, log_sigma: torch.Tensor, target_uv: torch.Tensor,

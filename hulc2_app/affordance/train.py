@@ -31,11 +31,12 @@ class TrainConfig:
     epochs: int = 30
     minutes: float | None = None  # wall-clock budget: no epoch starts that would end past it
     batch_size: int = 32
-    lr: float = 1e-4
+    lr: float = 1e-4  # the peak; it follows a cosine down to lr_floor over the run (see learning_rate)
+    lr_floor: float = 0.05  # share of lr left at the end
     data_fraction: float = 1.0
     val_fraction: float = 0.2
     shift_pad: int = 8  # random-shift augmentation: pad by this many pixels, crop back at random
-    counterfactual_weight: float = 0.1  # 0 turns the counterfactual loss off (counterfactual.py)
+    counterfactual_weight: float = 0.3  # 0 turns the counterfactual loss off (counterfactual.py)
     colour_swap: float = 0.5  # share of training samples shown with red and blue exchanged (colour_swap.py)
     # validate after an epoch once this many steps have passed since the last validation (and at
     # least ~10 times a run): a pass over the validation split costs about 40 s on 2 cores, which
@@ -133,7 +134,7 @@ def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: T
     """One optimiser step: the affordance loss, plus the counterfactual loss on `rows` (the samples that
     have a counterfactual instruction, embedded in other_language). Returns (loss, heatmap, depth) losses."""
     features = model.encode(image)  # shared by the instruction and its counterfactual
-    logits, mu, log_sigma = model.decode(features, language)
+    logits, mu, log_sigma = model.decode(features, language, where=uv)  # depth learnt at the label
     loss, heat, depth_loss = affordance_loss(logits, mu, log_sigma, uv, depth)
     if config.counterfactual_weight > 0 and len(rows):
         other_logits = model.decode([f[rows] for f in features], other_language)[0]
@@ -142,6 +143,13 @@ def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: T
     loss.backward()
     optimiser.step()
     return loss.item(), heat.item(), depth_loss.item()
+
+
+def learning_rate(config: TrainConfig, progress: float) -> float:
+    """Cosine decay from lr to lr * lr_floor as progress (0..1, steps or minutes used) goes to 1: late
+    epochs settle instead of jumping between checkpoints that differ by centimetres."""
+    shape = 0.5 * (1.0 + np.cos(np.pi * min(max(progress, 0.0), 1.0)))
+    return config.lr * (config.lr_floor + (1.0 - config.lr_floor) * shape)
 
 
 def selection_score(metrics: dict, config: TrainConfig) -> float:
@@ -180,6 +188,11 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             losses = []
             for b in range(steps_per_epoch):
                 index = order[b * config.batch_size:(b + 1) * config.batch_size]
+                progress = step / total
+                if config.minutes is not None:
+                    progress = max(progress, (time.perf_counter() - started) / (config.minutes * 60))
+                for group in optimiser.param_groups:
+                    group["lr"] = learning_rate(config, progress)
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
                                             config.colour_swap, rng)
                 image, language, uv, depth = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std,

@@ -39,10 +39,6 @@ def _train(args: argparse.Namespace) -> dict:
         raise UsageError("--data-fraction must be in (0, 1]")
     if args.epochs < 1 or (args.minutes is not None and args.minutes <= 0):
         raise UsageError("--epochs must be at least 1 and --minutes positive")
-    if args.counterfactual_weight < 0:
-        raise UsageError("--counterfactual-weight must not be negative")
-    if not 0 <= args.colour_swap <= 1:
-        raise UsageError("--colour-swap must be in [0, 1]")
     if args.size % 32 or not 32 <= args.size <= 512:
         raise UsageError("--size must be a multiple of 32 between 32 and 512")
     if not 4 <= args.width <= 128 or args.batch < 1:
@@ -50,10 +46,16 @@ def _train(args: argparse.Namespace) -> dict:
     if not 0 < args.val_fraction < 1:
         raise UsageError("--val-fraction must be in (0, 1)")
     model = AffordanceConfig(image_size=args.size, width=args.width,
-                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),))
+                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),),
+                             depth_from_pixel=args.depth_head == "pixel")
+    recipe = {k: v for k, v in (("counterfactual_weight", args.counterfactual_weight),
+                                ("colour_swap", args.colour_swap)) if v is not None}  # else TrainConfig's
     config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
-                         val_fraction=args.val_fraction, seed=args.seed, model=model,
-                         counterfactual_weight=args.counterfactual_weight, colour_swap=args.colour_swap)
+                         val_fraction=args.val_fraction, seed=args.seed, model=model, **recipe)
+    if config.counterfactual_weight < 0:
+        raise UsageError("--counterfactual-weight must not be negative")
+    if not 0 <= config.colour_swap <= 1:
+        raise UsageError("--colour-swap must be in [0, 1]")
     data, _ = _affordance_data(args.recordings, args.size, args.val_fraction, args.data_fraction, args.seed)
     texts = texts_to_embed(data)
     embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
@@ -112,10 +114,13 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--width", type=int, default=32, help="channels of the first encoder stage")
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--counterfactual-weight", type=float, default=0.1,
-                   help="weight of the counterfactual-instruction loss (0: off, the reference's training)")
-    p.add_argument("--colour-swap", type=float, default=0.5,
-                   help="share of training samples shown with red and blue exchanged, image and words (0: off)")
+    p.add_argument("--depth-head", choices=("reference", "pixel"), default="reference",
+                   help="reference: the depth MLP reads the bottleneck and the language; pixel: the target pixel too")
+    p.add_argument("--counterfactual-weight", type=float,
+                   help="weight of the counterfactual-instruction loss (0: off; default: TrainConfig's)")
+    p.add_argument("--colour-swap", type=float,
+                   help="share of training samples shown with red and blue exchanged, image and words (0: off; "
+                        "default: TrainConfig's)")
     p = add("evaluate", "a trained model's validation errors and language check (affordance)", _evaluate)
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")
