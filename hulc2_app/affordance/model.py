@@ -27,7 +27,6 @@ class AffordanceConfig:
     # True: the depth MLP also reads where the object is (the label pixel in training, the argmax when
     # predicting); False is the reference's head (README: it did not measure better yet)
     depth_from_pixel: bool = False
-    depth_log_sigma_min: float = -6.0  # floor of the predicted log sigma (normalised depth units)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -150,7 +149,7 @@ class AffordanceNet(nn.Module):
             inputs.append(where.to(lang.dtype) / size * 2.0 - 1.0)
         h = F.relu(self.depth1(torch.cat(inputs, dim=1)))
         mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)
-        return logits, mu, log_sigma.clamp(self.config.depth_log_sigma_min, 3.0)
+        return logits, mu, log_sigma.clamp(-6.0, 3.0)
 
 
 def affordance_loss(logits: torch.Tensor, mu: torch.Tensor, log_sigma: torch.Tensor, target_uv: torch.Tensor,
