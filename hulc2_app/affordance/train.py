@@ -146,8 +146,8 @@ def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: T
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:
-    """Cosine decay from lr to lr * lr_floor as progress (0..1, steps or minutes used) goes to 1: late
-    epochs settle instead of jumping between checkpoints that differ by centimetres."""
+    """Cosine decay from lr to lr * lr_floor as progress (0..1, steps or minutes used) goes to 1, the
+    usual schedule for a fixed budget: large steps early, small ones while the last epochs settle."""
     shape = 0.5 * (1.0 + np.cos(np.pi * min(max(progress, 0.0), 1.0)))
     return config.lr * (config.lr_floor + (1.0 - config.lr_floor) * shape)
 
