@@ -37,7 +37,7 @@ def _train(args: argparse.Namespace) -> dict:
 
     if not 0 < args.data_fraction <= 1:
         raise UsageError("--data-fraction must be in (0, 1]")
-    if args.epochs < 1 or (args.minutes is not None and args.minutes <= 0):
+    if args.epochs < 1 or (args.minutes is not None and not args.minutes > 0):  # NaN too
         raise UsageError("--epochs must be at least 1 and --minutes positive")
     if args.size % 32 or not 32 <= args.size <= 512:
         raise UsageError("--size must be a multiple of 32 between 32 and 512")
@@ -52,8 +52,8 @@ def _train(args: argparse.Namespace) -> dict:
                                 ("colour_swap", args.colour_swap)) if v is not None}  # else TrainConfig's
     config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
                          val_fraction=args.val_fraction, seed=args.seed, model=model, **recipe)
-    if config.counterfactual_weight < 0:
-        raise UsageError("--counterfactual-weight must not be negative")
+    if not config.counterfactual_weight >= 0:  # NaN too
+        raise UsageError("--counterfactual-weight must be a number >= 0")
     if not 0 <= config.colour_swap <= 1:
         raise UsageError("--colour-swap must be in [0, 1]")
     data, _ = _affordance_data(args.recordings, args.size, args.val_fraction, args.data_fraction, args.seed)
