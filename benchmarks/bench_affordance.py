@@ -18,10 +18,11 @@ import numpy as np
 import torch
 
 from hulc2_app.affordance.colour_swap import swap_colours
-from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
+from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
-from hulc2_app.affordance.train import TrainConfig, train_step
+from hulc2_app.affordance.train import train_step
 from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
 from hulc2_app.sim.cameras import CameraCalibration
 
@@ -53,7 +54,7 @@ def main() -> None:
         for _ in range(12):
             start = time.perf_counter()
             image[::2] = swap_colours(image[::2])
-            train_step(model, optimiser, TrainConfig(model=config), image, language, uv, depth, rows, other)
+            train_step(model, optimiser, TrainConfig(model=config), image, language, uv, depth, uv, rows, other)
             times.append(time.perf_counter() - start)
         train_rate = BATCH / float(np.median(times[2:]))
         with tempfile.TemporaryDirectory() as folder:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
+from hulc2_app.affordance.config import AffordanceConfig
+from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, load_weights, save_weights, set_active
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.images import heat_overlay

@@ -1,35 +1,17 @@
 """AffordanceNet: ResNet-18-style encoder (from scratch), U-Net decoder conditioned on language in its
-first three blocks (LingUNet-style), a per-pixel logit head and a Gaussian depth head (REFERENCE.md).
+first three blocks (LingUNet-style), a per-pixel logit head and a Gaussian depth head (REFERENCE.md),
+by default one that reads the depth off the object's pixel rather than off the bottleneck.
 
 No torchvision: the small conv nets are written here.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-
-@dataclass(frozen=True)
-class AffordanceConfig:
-    """Model sizes; the defaults are the reference's, at 128x128 input for a CPU."""
-
-    image_size: int = 128
-    width: int = 32  # channels of the first stage (ResNet-18 has 64; half of it fits a CPU budget)
-    language_dim: int = 384  # sentence encoder output
-    language_hidden: int = 1024
-    decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 16)  # the reference's (512, ..., 32) at width 64
-    conditioned_blocks: int = 3
-    depth_hidden: int = 256
-    # True: the depth MLP also reads where the object is (the label pixel in training, the argmax when
-    # predicting); False is the reference's head (README: it did not measure better yet)
-    depth_from_pixel: bool = False
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from hulc2_app.affordance.config import AffordanceConfig
 
 
 class BasicBlock(nn.Module):
@@ -114,9 +96,13 @@ class AffordanceNet(nn.Module):
         self.film = nn.ModuleList(
             [nn.Linear(config.language_hidden, c) for c in config.decoder_channels[: config.conditioned_blocks]])
         self.head = nn.Conv2d(cin, 1, 3, 1, 1)
-        bottleneck = c[4] * (config.image_size // 32) ** 2
-        self.depth1 = nn.Linear(bottleneck + config.language_hidden + 2 * config.depth_from_pixel, config.depth_hidden)
-        self.depth2 = nn.Linear(config.depth_hidden + config.language_hidden, 2)
+        if config.depth_head == "pixel":
+            self.depth_at = nn.Sequential(nn.Linear(2 + 4 * config.depth_octaves, config.depth_hidden),
+                                          nn.ReLU(inplace=True), nn.Linear(config.depth_hidden, 2))
+        else:
+            bottleneck = c[4] * (config.image_size // 32) ** 2
+            self.depth1 = nn.Linear(bottleneck + config.language_hidden, config.depth_hidden)
+            self.depth2 = nn.Linear(config.depth_hidden + config.language_hidden, 2)
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
 
@@ -130,8 +116,9 @@ class AffordanceNet(nn.Module):
 
     def decode(self, features: list[torch.Tensor], language: torch.Tensor, where: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings; the depth is
-        the one at `where` (B, 2 pixels (u, v) of the model's image), by default the heatmap's argmax."""
+        """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings. The pixel
+        head gives the depth at `where` (B, 2: pixel (u, v) of the model's image, continuous, a pixel's
+        centre at +0.5), by default at the heatmap's argmax; the reference head ignores `where`."""
         stem, l1, l2, l3, l4 = features
         lang = F.relu(self.language(language))
         x = l4
@@ -140,16 +127,25 @@ class AffordanceNet(nn.Module):
             if i < len(self.film):  # language multiplies the features, tiled over H x W
                 x = x * self.film[i](lang)[:, :, None, None]
         logits = self.head(x).squeeze(1)
-        inputs = [l4.flatten(1), lang]
-        if self.config.depth_from_pixel:
+        if self.config.depth_head == "pixel":
             size = logits.shape[-1]
             if where is None:
                 flat = logits.detach().flatten(1).argmax(dim=1)
-                where = torch.stack([flat % size, flat // size], dim=1) + 0.5  # the pixel's centre
-            inputs.append(where.to(lang.dtype) / size * 2.0 - 1.0)
-        h = F.relu(self.depth1(torch.cat(inputs, dim=1)))
-        mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)
+                where = torch.stack([flat % size, flat // size], dim=1) + 0.5
+            mu, log_sigma = self.depth_at(pixel_code(where.to(lang.dtype) / size, self.config.depth_octaves)).unbind(1)
+        else:
+            h = F.relu(self.depth1(torch.cat([l4.flatten(1), lang], dim=1)))
+            mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)
         return logits, mu, log_sigma.clamp(-6.0, 3.0)
+
+
+def pixel_code(where: torch.Tensor, octaves: int) -> torch.Tensor:
+    """(B, 2) image positions in [0, 1] -> (B, 2 + 4 octaves): the position in [-1, 1] and its sines and
+    cosines at 1, 2, 4, ... cycles. A plain MLP on two numbers learns a smooth depth map slowly and
+    blurs its steps (a drawer's edge); the frequencies let it fit them (README, Affordances)."""
+    c = where * 2.0 - 1.0
+    angles = (c[:, :, None] * (torch.pi * 2.0 ** torch.arange(octaves, dtype=c.dtype))).flatten(1)
+    return torch.cat([c, torch.sin(angles), torch.cos(angles)], dim=1)
 
 
 def affordance_loss(logits: torch.Tensor, mu: torch.Tensor, log_sigma: torch.Tensor, target_uv: torch.Tensor,

@@ -9,8 +9,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.dataset import STATIC_PIXELS
-from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet
+from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.runs import CheckpointError, load_weights, read_config
 from hulc2_app.language import clean_instruction
 from hulc2_app.sim.cameras import CameraCalibration
@@ -38,9 +39,14 @@ class AffordancePredictor:
         meta = read_config(folder)
         model_config = dict(meta["model"])
         model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
+        model_config.setdefault("depth_head", "reference")  # runs saved before there was a choice
         self.folder = folder
         self.meta = meta
-        self.model = AffordanceNet(AffordanceConfig(**model_config))
+        try:
+            self.model = AffordanceNet(AffordanceConfig(**model_config))
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{folder / 'config.json'} describes a model this version cannot build ({exc}); "
+                                  "retrain it with `hulc2-app train affordance`") from None
         try:
             load_weights(self.model, folder / "model.pt")
         except (RuntimeError, ValueError, OSError, EOFError) as exc:
@@ -60,7 +66,7 @@ class AffordancePredictor:
         image = torch.from_numpy(np.array(rgb_static)).permute(2, 0, 1)[None].float() / 255.0
         image = F.interpolate(image, size=(size, size), mode="bilinear", align_corners=False)
         language = torch.from_numpy(self.encoder.encode([text]))
-        logits, mu, log_sigma = self.model(image, language)
+        logits, mu, log_sigma = self.model(image, language)  # the pixel depth head reads it at the argmax
         heat = F.interpolate(logits[:, None], size=(STATIC_PIXELS, STATIC_PIXELS), mode="bilinear",
                              align_corners=False)[0, 0]
         heat = torch.softmax(heat.flatten(), 0).reshape(STATIC_PIXELS, STATIC_PIXELS).numpy()

@@ -13,57 +13,37 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours
+from hulc2_app.affordance.config import TrainConfig
 from hulc2_app.affordance.counterfactual import counterfactuals
 from hulc2_app.affordance.dataset import STATIC_PIXELS, AffordanceData, Samples
-from hulc2_app.affordance.model import AffordanceConfig, AffordanceNet, affordance_loss, counterfactual_loss
+from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    epochs: int = 30
-    minutes: float | None = None  # wall-clock budget: no epoch starts that would end past it
-    batch_size: int = 32
-    lr: float = 1e-4  # the peak; it follows a cosine down to lr_floor over the run (see learning_rate)
-    lr_floor: float = 0.05  # share of lr left at the end
-    data_fraction: float = 1.0
-    val_fraction: float = 0.2
-    shift_pad: int = 8  # random-shift augmentation: pad by this many pixels, crop back at random
-    counterfactual_weight: float = 0.3  # 0 turns the counterfactual loss off (counterfactual.py)
-    colour_swap: float = 0.5  # share of training samples shown with red and blue exchanged (colour_swap.py)
-    # validate after an epoch once this many steps have passed since the last validation (and at
-    # least ~10 times a run): a pass over the validation split costs about 40 s on 2 cores, which
-    # would eat most of the budget if small datasets validated after each of their short epochs
-    eval_every_steps: int = 100
-    target_pixel_error: float = 8.0  # REFERENCE.md's targets, which scale the two errors in selection_score
-    target_depth_error_m: float = 0.03
-    seed: int = 0
-    model: AffordanceConfig = field(default_factory=AffordanceConfig)
 
 
 def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, texts: list[str],
            embeddings: dict[str, np.ndarray], depth_mean: float, depth_std: float,
            rng: np.random.Generator | None = None, shift_pad: int = 0, swap: np.ndarray | None = None
            ) -> tuple[torch.Tensor, ...]:
-    """(image, language, label pixel, normalised depth) tensors; rows in `swap` are shown colour-swapped
-    (their texts must be colour_swapped already)."""
+    """(image, language, label pixel, normalised depth, unshifted label pixel) tensors; rows in `swap`
+    are shown colour-swapped (their texts must be colour_swapped already). The depth is learnt at the
+    unshifted pixel: a shifted image is a training trick, the camera never moves."""
     scale = data.image_size / STATIC_PIXELS
     image = torch.from_numpy(data.images(samples, index)).permute(0, 3, 1, 2).float() / 255.0
     if swap is not None and swap.any():
         image[swap] = swap_colours(image[swap])
     language = torch.from_numpy(np.stack([embeddings[t] for t in texts]))
-    uv = torch.from_numpy(samples.uv[index] * scale)
+    uv = place = torch.from_numpy(samples.uv[index] * scale)
     if rng is not None and shift_pad > 0:
-        image, uv = random_shift(image, uv, shift_pad, rng)
+        image, uv = random_shift(image, place, shift_pad, rng)
     depth = torch.from_numpy((samples.depth[index] - depth_mean) / depth_std)
-    return image, language, uv, depth
+    return image, language, uv, depth, place
 
 
 def random_shift(image: torch.Tensor, uv: torch.Tensor, pad: int, rng: np.random.Generator
@@ -86,8 +66,8 @@ def evaluate(model: AffordanceNet, data: AffordanceData, samples: Samples, embed
     scale = STATIC_PIXELS / data.image_size
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))
-        image, language, _, _ = _batch(data, samples, index, [samples.text[i] for i in index], embeddings,
-                                       depth_mean, depth_std)
+        image, language, *_ = _batch(data, samples, index, [samples.text[i] for i in index], embeddings,
+                                     depth_mean, depth_std)
         logits, mu, _ = model(image, language)
         flat = logits.flatten(1).argmax(dim=1)
         w = logits.shape[-1]
@@ -129,12 +109,13 @@ def _counterfactual_batch(texts: list[str], embeddings: dict[str, np.ndarray], r
 
 
 def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: TrainConfig, image: torch.Tensor,
-               language: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, rows: np.ndarray,
+               language: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, place: torch.Tensor, rows: np.ndarray,
                other_language: torch.Tensor) -> tuple[float, float, float]:
-    """One optimiser step: the affordance loss, plus the counterfactual loss on `rows` (the samples that
-    have a counterfactual instruction, embedded in other_language). Returns (loss, heatmap, depth) losses."""
+    """One optimiser step: the affordance loss (heatmap at uv, depth at place: the label pixel before any
+    shift), plus the counterfactual loss on `rows` (the samples that have a counterfactual instruction,
+    embedded in other_language). Returns (loss, heatmap, depth) losses."""
     features = model.encode(image)  # shared by the instruction and its counterfactual
-    logits, mu, log_sigma = model.decode(features, language, where=uv)  # depth learnt at the label
+    logits, mu, log_sigma = model.decode(features, language, where=place)
     loss, heat, depth_loss = affordance_loss(logits, mu, log_sigma, uv, depth)
     if config.counterfactual_weight > 0 and len(rows):
         other_logits = model.decode([f[rows] for f in features], other_language)[0]
@@ -143,6 +124,14 @@ def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: T
     loss.backward()
     optimiser.step()
     return loss.item(), heat.item(), depth_loss.item()
+
+
+def _parameter_groups(model: AffordanceNet, config: TrainConfig) -> list[dict]:
+    """The optimiser's groups: everything at lr, a pixel depth head at depth_lr (both follow the schedule)."""
+    head = list(model.depth_at.parameters()) if config.model.depth_head == "pixel" else []
+    own = {id(p) for p in head}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in own], "lr_scale": 1.0}]
+    return groups + ([{"params": head, "lr_scale": config.depth_lr / config.lr}] if head else [])
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:
@@ -167,7 +156,7 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     model = AffordanceNet(config.model)
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimiser = torch.optim.Adam(_parameter_groups(model, config), lr=config.lr)
     depth_mean = float(np.mean(data.train.depth))
     depth_std = float(np.std(data.train.depth) + 1e-3)
     meta = {"format_version": FORMAT_VERSION, "kind": "affordance", "language_model": language_model,
@@ -192,13 +181,13 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
                 if config.minutes is not None:
                     progress = max(progress, (time.perf_counter() - started) / (config.minutes * 60))
                 for group in optimiser.param_groups:
-                    group["lr"] = learning_rate(config, progress)
+                    group["lr"] = learning_rate(config, progress) * group["lr_scale"]
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
                                             config.colour_swap, rng)
-                image, language, uv, depth = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std,
-                                                    rng, config.shift_pad, swap)
+                batch = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std, rng,
+                               config.shift_pad, swap)
                 rows, other = _counterfactual_batch(texts, embeddings, rng)
-                loss, heat, depth_loss = train_step(model, optimiser, config, image, language, uv, depth, rows, other)
+                loss, heat, depth_loss = train_step(model, optimiser, config, *batch, rows, other)
                 losses.append(float(loss))
                 step += 1
                 print(json.dumps({"event": "step", "step": step, "total": total, "epoch": epoch,

@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from hulc2_app.affordance.config import DEPTH_HEADS, AffordanceConfig, TrainConfig
 from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store
 
 
@@ -31,8 +32,7 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
 def _train(args: argparse.Namespace) -> dict:
     import time
 
-    from hulc2_app.affordance.model import AffordanceConfig
-    from hulc2_app.affordance.train import TrainConfig, texts_to_embed, train
+    from hulc2_app.affordance.train import texts_to_embed, train
     from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
 
     if not 0 < args.data_fraction <= 1:
@@ -45,13 +45,11 @@ def _train(args: argparse.Namespace) -> dict:
         raise UsageError("--width must be in 4..128 and --batch at least 1")
     if not 0 < args.val_fraction < 1:
         raise UsageError("--val-fraction must be in (0, 1)")
-    model = AffordanceConfig(image_size=args.size, width=args.width,
-                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),),
-                             depth_from_pixel=args.depth_head == "pixel")
-    recipe = {k: v for k, v in (("counterfactual_weight", args.counterfactual_weight),
-                                ("colour_swap", args.colour_swap)) if v is not None}  # else TrainConfig's
+    model = AffordanceConfig(image_size=args.size, width=args.width, depth_head=args.depth_head,
+                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),))
     config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
-                         val_fraction=args.val_fraction, seed=args.seed, model=model, **recipe)
+                         val_fraction=args.val_fraction, seed=args.seed, model=model,
+                         counterfactual_weight=args.counterfactual_weight, colour_swap=args.colour_swap)
     if not config.counterfactual_weight >= 0:  # NaN too
         raise UsageError("--counterfactual-weight must be a number >= 0")
     if not 0 <= config.colour_swap <= 1:
@@ -105,22 +103,23 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--recordings", default="recordings")
     p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
-    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     p.add_argument("--minutes", type=float, help="wall-clock budget: no epoch starts that would end past it")
-    p.add_argument("--data-fraction", type=float, default=1.0, help="share of training windows to use")
-    p.add_argument("--val-fraction", type=float, default=0.2,
+    p.add_argument("--data-fraction", type=float, default=TrainConfig.data_fraction,
+                   help="share of training windows to use")
+    p.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
                    help="windows starting in this last share of each recording validate")
-    p.add_argument("--size", type=int, default=128, help="input image size (multiple of 32)")
-    p.add_argument("--width", type=int, default=32, help="channels of the first encoder stage")
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--depth-head", choices=("reference", "pixel"), default="reference",
-                   help="reference: the depth MLP reads the bottleneck and the language; pixel: the target pixel too")
-    p.add_argument("--counterfactual-weight", type=float,
-                   help="weight of the counterfactual-instruction loss (0: off; default: TrainConfig's)")
-    p.add_argument("--colour-swap", type=float,
-                   help="share of training samples shown with red and blue exchanged, image and words (0: off; "
-                        "default: TrainConfig's)")
+    p.add_argument("--size", type=int, default=AffordanceConfig.image_size, help="input image size (multiple of 32)")
+    p.add_argument("--width", type=int, default=AffordanceConfig.width, help="channels of the first encoder stage")
+    p.add_argument("--batch", type=int, default=TrainConfig.batch_size)
+    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--depth-head", choices=DEPTH_HEADS, default=AffordanceConfig.depth_head,
+                   help="pixel: the depth is learnt as a function of the object's pixel (the camera is fixed); "
+                        "reference: an MLP on the bottleneck and the language (REFERENCE.md)")
+    p.add_argument("--counterfactual-weight", type=float, default=TrainConfig.counterfactual_weight,
+                   help="weight of the counterfactual-instruction loss (0: off)")
+    p.add_argument("--colour-swap", type=float, default=TrainConfig.colour_swap,
+                   help="share of training samples shown with red and blue exchanged, image and words (0: off)")
     p = add("evaluate", "a trained model's validation errors and language check (affordance)", _evaluate)
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")

@@ -19,6 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
+
 NICENESS = 10  # the sim loop and the browser stay smooth while training runs
 MAX_LOSS_POINTS = 2000  # plotted training losses (older ones are thinned)
 
@@ -29,14 +31,14 @@ class TrainOptions:
 
     recordings: str
     out: str
-    data_fraction: float = 1.0
-    epochs: int = 30
+    data_fraction: float = TrainConfig.data_fraction
+    epochs: int = TrainConfig.epochs
     minutes: float | None = None
-    val_fraction: float = 0.2
-    size: int = 128
-    width: int = 32
-    batch: int = 32
-    seed: int = 0
+    val_fraction: float = TrainConfig.val_fraction
+    size: int = AffordanceConfig.image_size
+    width: int = AffordanceConfig.width
+    batch: int = TrainConfig.batch_size
+    seed: int = TrainConfig.seed
 
     def argv(self) -> list[str]:
         args = [sys.executable, "-m", "hulc2_app.cli", "train", "affordance", "--json",

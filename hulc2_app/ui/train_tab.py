@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.teleop_tab import notify_error
 from hulc2_app.ui.train_job import TrainingJob
@@ -28,13 +29,16 @@ class TrainTab:
         self.data = server.gui.add_markdown("")
         with server.gui.add_folder("New run"):
             self.name = server.gui.add_text("Run name", initial_value="", hint="empty: affordance-<date-time>")
-            self.fraction = server.gui.add_slider("Data fraction", min=0.05, max=1.0, step=0.05, initial_value=1.0)
+            self.fraction = server.gui.add_slider("Data fraction", min=0.05, max=1.0, step=0.05,
+                                                  initial_value=TrainConfig.data_fraction)
             self.val_fraction = server.gui.add_slider("Validation share", min=0.1, max=0.5, step=0.05,
-                                                      initial_value=0.2)
-            self.epochs = server.gui.add_number("Epochs", initial_value=30, min=1, max=1000, step=1)
+                                                      initial_value=TrainConfig.val_fraction)
+            self.epochs = server.gui.add_number("Epochs", initial_value=TrainConfig.epochs, min=1, max=1000, step=1)
+            # a budget by default: the 30 minutes, so a run started here cannot hold the cores all day
             self.minutes = server.gui.add_number("Minutes (0: no limit)", initial_value=30.0, min=0.0, step=1.0)
-            self.size = server.gui.add_dropdown("Image size", options=SIZES, initial_value="128")
-            self.width = server.gui.add_dropdown("Width", options=WIDTHS, initial_value="32")
+            self.size = server.gui.add_dropdown("Image size", options=SIZES,
+                                                initial_value=str(AffordanceConfig.image_size))
+            self.width = server.gui.add_dropdown("Width", options=WIDTHS, initial_value=str(AffordanceConfig.width))
             self.start = server.gui.add_button("Start training", color="green")
             self.start.on_click(lambda event: self._start(event.client))
         self.cancel = server.gui.add_button("Cancel training", color="red", disabled=True)
