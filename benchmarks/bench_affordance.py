@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from hulc2_app.affordance.colour_swap import swap_colours
-from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, decoder_channels_for
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
@@ -43,7 +43,8 @@ def main() -> None:
     encoder = SentenceEncoder(DEFAULT_MODEL)
     calibration = CameraCalibration("static", 200, 200, 40.0, np.eye(4))
     frame = np.random.default_rng(0).integers(0, 255, (200, 200, 3), dtype=np.uint8)
-    for config in (AffordanceConfig(), AffordanceConfig(width=16, decoder_channels=(128, 64, 32, 16, 8))):
+    for width in (16, 32):
+        config = AffordanceConfig(width=width, decoder_channels=decoder_channels_for(width))
         model = AffordanceNet(config)
         optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
         s = config.image_size

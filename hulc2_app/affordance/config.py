@@ -10,15 +10,23 @@ from dataclasses import asdict, dataclass, field
 DEPTH_HEADS = ("pixel", "reference")
 
 
+def decoder_channels_for(width: int) -> tuple[int, ...]:
+    """The U-Net decoder's channels for an encoder of this width: the reference's (512, 256, 128, 64, 32)
+    scaled from ResNet-18's 64, the last block at half the width."""
+    return tuple(width * k for k in (8, 4, 2, 1)) + (max(width // 2, 4),)
+
+
 @dataclass(frozen=True)
 class AffordanceConfig:
     """Model sizes; the defaults are the reference's at 128x128 input for a CPU, but for the depth head."""
 
     image_size: int = 128
-    width: int = 32  # channels of the first stage (ResNet-18 has 64; half of it fits a CPU budget)
+    # channels of the first stage: ResNet-18 has 64; 16 trains 2.5x faster than 32 on 2 cores, so it fits
+    # three times the epochs into 30 minutes, and measured better (README, Affordances)
+    width: int = 16
     language_dim: int = 384  # sentence encoder output
     language_hidden: int = 1024
-    decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 16)  # the reference's (512, ..., 32) at width 64
+    decoder_channels: tuple[int, ...] = decoder_channels_for(16)
     conditioned_blocks: int = 3
     depth_hidden: int = 256
     # "pixel": the depth is learnt as a function of where the object is in the fixed static camera's image

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from hulc2_app.affordance.config import DEPTH_HEADS, AffordanceConfig, TrainConfig
+from hulc2_app.affordance.config import DEPTH_HEADS, AffordanceConfig, TrainConfig, decoder_channels_for
 from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store
 
 
@@ -46,7 +46,7 @@ def _train(args: argparse.Namespace) -> dict:
     if not 0 < args.val_fraction < 1:
         raise UsageError("--val-fraction must be in (0, 1)")
     model = AffordanceConfig(image_size=args.size, width=args.width, depth_head=args.depth_head,
-                             decoder_channels=tuple(args.width * k for k in (8, 4, 2, 1)) + (max(args.width // 2, 4),))
+                             decoder_channels=decoder_channels_for(args.width))
     config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
                          val_fraction=args.val_fraction, seed=args.seed, model=model,
                          counterfactual_weight=args.counterfactual_weight, colour_swap=args.colour_swap)
