@@ -1,6 +1,6 @@
 """Affordance model speed on this machine: training samples/s and batch-1 inference latency.
 
-Run: python benchmarks/bench_affordance.py  (the default model and a half-size one; medians)
+Run: python benchmarks/bench_affordance.py  (the default width 16 and width 32; medians)
 
 Training steps are train.train_step as `train affordance` runs it, half the batch with a recoloured
 instruction (the share in auto-annotated play), after colour-swapping half the images (the default).
