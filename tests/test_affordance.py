@@ -22,6 +22,20 @@ def test_shapes_follow_the_reference_layout():
     assert len(model.film) == 3, "language conditions the first three decoder blocks"
 
 
+def _fit(image: torch.Tensor, language: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor,
+         where: torch.Tensor | None = None, steps: int = 150) -> AffordanceNet:
+    """A TINY model trained on one batch by the affordance loss (depth read at `where`), in eval mode."""
+    model = AffordanceNet(TINY)
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(steps):
+        logits, mu, log_sigma = model(image, language, where)
+        loss, _, _ = affordance_loss(logits, mu, log_sigma, uv, depth)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    return model.eval()
+
+
 def test_it_learns_to_point_at_the_named_object():
     """Two coloured squares per image; the 'instruction' names one. The argmax must land on it."""
     torch.manual_seed(0)
@@ -37,18 +51,9 @@ def test_it_learns_to_point_at_the_named_object():
         uv[i] = spots[which[i]]
     language = np.zeros((n, 384), np.float32)
     language[np.arange(n), which] = 1.0
-    model = AffordanceNet(TINY)
-    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     x = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255
-    lang, target = torch.from_numpy(language), torch.from_numpy(uv)
-    depth = torch.zeros(n)
-    for _ in range(150):
-        logits, mu, log_sigma = model(x, lang)
-        loss, _, _ = affordance_loss(logits, mu, log_sigma, target, depth)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    model.eval()
+    lang = torch.from_numpy(language)
+    model = _fit(x, lang, torch.from_numpy(uv), torch.zeros(n))
     with torch.no_grad():
         flat = model(x, lang)[0].flatten(1).argmax(1)
     pred = torch.stack([flat % size, flat // size], 1).numpy()
@@ -227,15 +232,7 @@ def test_the_pixel_depth_head_learns_depth_from_where_the_object_is():
 
     (image, uv, depth), (test_image, test_uv, test_depth) = squares(64), squares(32)
     language = torch.zeros(64, 384)
-    model = AffordanceNet(TINY)
-    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
-    for _ in range(150):
-        logits, mu, log_sigma = model(image, language, uv)
-        loss, _, _ = affordance_loss(logits, mu, log_sigma, uv, depth)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    model.eval()
+    model = _fit(image, language, uv, depth, where=uv)
     with torch.no_grad():
         mu = model(test_image, language[:32], test_uv)[1]
     error = float((mu - test_depth).abs().median())
