@@ -19,8 +19,12 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
 def clean_instruction(text: str) -> str:
-    """The instruction with its whitespace normalised; ValueError if it is empty or too long."""
+    """The instruction with its whitespace normalised; ValueError if it is empty, too long or not text."""
     text = " ".join(str(text).split())
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:  # bytes that are not UTF-8 reach Python as lone surrogates (command line, JSON)
+        raise ValueError("the instruction is not valid UTF-8") from None
     if not text:
         raise ValueError("the instruction is empty")
     if len(text) > MAX_INSTRUCTION:

@@ -76,7 +76,16 @@ def _shot(page, name: str, tmp_path: Path) -> None:
 
 
 def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
-    page = browser.new_page(viewport={"width": 960, "height": 600})
+    # A page that knows only the address gets the refusal, not the app.
+    address = app.url.split("?")[0]
+    refused = browser.new_page()
+    assert refused.goto(address).status == 401
+    refused.get_by_text("Open the URL that hulc2-app printed, with its ?token=").wait_for(timeout=10000)
+    assert refused.get_by_role("button").count() == 0 and not app.server.get_clients()
+    refused.close()
+
+    context = browser.new_context(viewport={"width": 960, "height": 600})
+    page = context.new_page()
     page.goto(app.url)
     page.get_by_role("button", name="Close gripper").wait_for(timeout=60000)
     client = wait_for(lambda: next(iter(app.server.get_clients().values()), None), what="a connected client")
@@ -137,9 +146,9 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     page.get_by_text("the instruction is empty").wait_for(timeout=10000)
     assert len(app.controller.store.windows()) == 1
 
-    # A second browser sees the robot move too.
-    second = page.context.browser.new_page(viewport={"width": 960, "height": 600})
-    second.goto(app.url)
+    # A second tab sees the robot move too; the cookie the first load set lets it in without the token.
+    second = context.new_page()
+    second.goto(address)
     second.get_by_role("button", name="Start recording").wait_for(timeout=60000)
     wait_for(lambda: len(app.server.get_clients()) == 2, what="two clients")
     time.sleep(1.5)
@@ -153,8 +162,7 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     for canvas, old in zip(canvases, before, strict=True):
         changed = np.mean(np.any(np.abs(_pixels(canvas.screenshot()) - old) > 30, axis=-1))
         assert changed > 0.005, "a browser did not see the robot move"
-    second.close()
-    page.close()
+    context.close()
 
 
 def _pixels(png: bytes) -> np.ndarray:

@@ -158,7 +158,7 @@ def test_damaged_files_are_reported_not_crashed_on(recording, tmp_path, damage):
         assert not fixed.damaged and 0 < fixed.frames < 450
         assert Path(result.kept_original).read_bytes() == bad_bytes(damage, data)
     else:
-        with pytest.raises(RecordingError, match="not an MCAP"):
+        with pytest.raises(RecordingError, match="not an MCAP|is empty"):
             recover(bad)
         assert bad.exists()
 

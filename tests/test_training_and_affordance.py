@@ -92,11 +92,13 @@ def test_a_failing_job_shows_its_error_and_cancel_stops_a_job(app, tmp_path):
 
 
 def test_runs_folder_active_choice_and_bad_checkpoints(tmp_path):
+    model = AffordanceConfig(image_size=64, width=8, decoder_channels=(64, 32, 16, 8, 4))
     for name in ("a", "b"):
         folder = tmp_path / name
         folder.mkdir()
-        (folder / "config.json").write_text(json.dumps({"kind": "affordance", "format_version": 1}))
-        (folder / "model.pt").write_bytes(b"")
+        (folder / "config.json").write_text(json.dumps({"kind": "affordance", "format_version": 1,
+                                                        "model": model.to_dict()}))
+        save_weights(AffordanceNet(model), folder / "model.pt")
         (folder / "metrics.json").write_text(json.dumps({"val_pixel_error": 3.0, "val_depth_error_m": 0.02}))
         time.sleep(0.01)
     broken = tmp_path / "broken"

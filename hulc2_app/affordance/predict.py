@@ -9,12 +9,12 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.dataset import STATIC_PIXELS
-from hulc2_app.affordance.model import AffordanceNet
-from hulc2_app.affordance.runs import CheckpointError, load_weights, read_config
+from hulc2_app.affordance.runs import CheckpointError, build_model, load_weights, read_config
 from hulc2_app.language import clean_instruction
 from hulc2_app.sim.cameras import CameraCalibration
+
+__all__ = ["AffordancePredictor", "CheckpointError", "Prediction"]  # CheckpointError: what building one raises
 
 
 @dataclass
@@ -37,20 +37,10 @@ class AffordancePredictor:
         if folder.is_file():
             folder = folder.parent
         meta = read_config(folder)
-        model_config = dict(meta["model"])
-        model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
-        model_config.setdefault("depth_head", "reference")  # runs saved before there was a choice
         self.folder = folder
         self.meta = meta
-        try:
-            self.model = AffordanceNet(AffordanceConfig(**model_config))
-        except (TypeError, ValueError) as exc:
-            raise CheckpointError(f"{folder / 'config.json'} describes a model this version cannot build ({exc}); "
-                                  "retrain it with `hulc2-app train affordance`") from None
-        try:
-            load_weights(self.model, folder / "model.pt")
-        except (RuntimeError, ValueError, OSError, EOFError) as exc:
-            raise CheckpointError(f"{folder / 'model.pt'} cannot be loaded ({exc}); retrain it") from None
+        self.model = build_model(meta, folder)
+        load_weights(self.model, folder / "model.pt")  # CheckpointError says what is wrong with the file
         self.model.eval()
         if encoder is None:
             from hulc2_app.language import SentenceEncoder

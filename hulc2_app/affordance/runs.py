@@ -3,17 +3,23 @@
 A run folder (models/<run>/) holds config.json (format version, model and training settings), model.pt
 (float16 weights: half the size, no measurable change in the predictions), metrics.jsonl (one line per
 evaluation) and metrics.json (the kept evaluation). models/active.json names the run the app predicts
-with; without it the newest usable run is active.
+with; without it the newest usable run is active. A run is usable when its model.pt is a plain tensor
+file (never unpickled freely: a file with code in it is refused, its code never run) whose weights fit
+the model config.json describes.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+
+from hulc2_app.affordance.config import AffordanceConfig
+from hulc2_app.affordance.model import AffordanceNet
 
 FORMAT_VERSION = 1
 ACTIVE_FILE = "active.json"
@@ -51,9 +57,65 @@ def save_weights(model: torch.nn.Module, path: str | Path) -> None:
     os.replace(tmp, path)
 
 
+def build_model(meta: dict, folder: str | Path) -> AffordanceNet:
+    """The (untrained) model a run's config describes; CheckpointError if this version cannot build it."""
+    try:
+        model_config = {"depth_head": "reference", **meta["model"]}  # runs saved before there was a choice
+        model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
+        return AffordanceNet(AffordanceConfig(**model_config))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{Path(folder) / 'config.json'} describes a model this version cannot build ({exc}); "
+                              "retrain it with `hulc2-app train affordance`") from None
+
+
+def _read_weights(path: str | Path) -> dict[str, torch.Tensor]:
+    """model.pt's state_dict, read without running anything in it (weights_only) and lazily (mmap: checking
+    a run copies no weights); CheckpointError says what is wrong with a file that is not one."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except pickle.UnpicklingError:  # weights_only met something other than tensors: code or foreign classes
+        raise CheckpointError(_not_a_checkpoint(path, "it is not a plain tensor file; it may contain code, "
+                                                      "which is never run")) from None
+    except Exception:  # noqa: BLE001 - a damaged archive fails anywhere in torch's reader (RuntimeError, EOFError,
+        # OSError, KeyError, AttributeError, ...); its text is about torch internals, so say what it means here
+        raise CheckpointError(_not_a_checkpoint(path, "it is damaged, truncated or not a PyTorch file")) from None
+    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                              for k, v in state.items()):
+        raise CheckpointError(_not_a_checkpoint(path, "it holds no state_dict of named tensors"))
+    return state
+
+
+def _not_a_checkpoint(path: Path, why: str) -> str:
+    return f"{path} is not a checkpoint of this app ({why}); delete the folder or retrain"
+
+
+def _check_fits(model: torch.nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
+    """CheckpointError unless the weights have exactly the model's names and shapes."""
+    expected = model.state_dict()
+    missing, unexpected = expected.keys() - state.keys(), state.keys() - expected.keys()
+    reshaped = [k for k in expected.keys() & state.keys() if expected[k].shape != state[k].shape]
+    if missing or unexpected or reshaped:
+        raise CheckpointError(f"{path} does not match its config.json ({len(missing)} weights missing, "
+                              f"{len(unexpected)} unexpected, {len(reshaped)} of another shape); retrain it")
+
+
 def load_weights(model: torch.nn.Module, path: str | Path) -> None:
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    """Load model.pt into the model; CheckpointError if it is no plain state_dict or does not fit the model."""
+    state = _read_weights(path)
+    _check_fits(model, state, Path(path))
     model.load_state_dict(state)  # copies into the model's float32 parameters
+
+
+def check_run(folder: str | Path) -> dict:
+    """A run's config, once everything predicting needs is known to load: the config, the model it
+    describes and weights that fit it (shapes only: the model is built on the meta device, no weights copied)."""
+    folder = Path(folder)
+    meta = read_config(folder)
+    with torch.device("meta"):
+        model = build_model(meta, folder)
+    _check_fits(model, _read_weights(folder / "model.pt"), folder / "model.pt")
+    return meta
 
 
 def _read_json(path: Path) -> dict | None:
@@ -92,7 +154,7 @@ def read_run(folder: str | Path) -> Run:
     folder = Path(folder)
     problem = None
     try:
-        read_config(folder)
+        check_run(folder)  # a run that cannot be loaded is listed as broken and never becomes active
     except CheckpointError as exc:
         problem = str(exc)
     history = []
@@ -116,11 +178,12 @@ def list_runs(models_dir: str | Path) -> list[Run]:
     return sorted(runs, key=lambda r: r.modified, reverse=True)
 
 
-def active_run(models_dir: str | Path) -> Run | None:
-    """The run named in active.json if it is usable, else the newest usable run, else None."""
+def active_run(models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
+    """The run named in active.json if it is usable, else the newest usable run, else None; `runs` is
+    list_runs(models_dir) when the caller has it already."""
     models_dir = Path(models_dir)
     chosen = (_read_json(models_dir / ACTIVE_FILE) or {}).get("affordance")
-    runs = [r for r in list_runs(models_dir) if r.usable]
+    runs = [r for r in (list_runs(models_dir) if runs is None else runs) if r.usable]
     return next((r for r in runs if r.name == chosen), runs[0] if runs else None)
 
 

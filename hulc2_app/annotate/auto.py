@@ -14,6 +14,7 @@ import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
+from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.schemas import FINAL_SUFFIX
 
 CALVIN_FRACTION = 0.01  # annotated windows ~ 1% of frames
@@ -27,7 +28,7 @@ class AutoReport:
     candidates: int = 0
     added: int = 0
     per_task: dict[str, int] = field(default_factory=dict)
-    skipped: list[str] = field(default_factory=list)  # damaged or unfinished files
+    skipped: list[str] = field(default_factory=list)  # "path: why" for each file that could not be read
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -38,10 +39,10 @@ def scan(directory: str | Path, store: AnnotationStore) -> tuple[list[RecordingS
     valid, skipped = [], []
     for path in sorted(Path(directory).glob(f"*{FINAL_SUFFIX}")):
         summary = inspect(path)
-        if summary.damaged or not summary.recording_id:
-            skipped.append(str(path))
+        if summary.damaged or not summary.recording_id or summary.control_hz is None:
+            skipped.append(f"{path}: {summary.problem or 'not a recording of this app (no id or control rate)'}")
             continue
-        store.register_recording(summary.recording_id, path, summary.frames, float(summary.metadata["control_hz"]))
+        store.register_recording(summary.recording_id, path, summary.frames, summary.control_hz)
         valid.append(summary)
     return valid, skipped
 
@@ -71,7 +72,11 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
         if summary.frames <= hi:
             continue
         env = env or PlayTableEnv(SimConfig(render=False))
-        states = _states(summary.path)
+        try:
+            states = _states(summary.path)
+        except (RecordingError, OSError) as exc:  # damage inside the file: the rest of the batch goes on
+            report.skipped.append(f"{summary.path}: {exc}")
+            continue
         wanted = max(1, int(round(fraction * summary.frames)))
         existing = {(w.start_frame, w.end_frame) for w in store.windows(summary.recording_id)}
         added = 0
@@ -81,7 +86,7 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
             length = int(rng.integers(lo, hi + 1))
             start = int(rng.integers(0, summary.frames - length))
             end = start + length - 1
-            if (start, end) in existing:
+            if (start, end) in existing or any(start <= j < end for j in summary.jumps):
                 continue
             report.candidates += 1
             env.set_state(states[start])

@@ -19,6 +19,7 @@ import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.record.reader import Recording
+from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.symbolic import fingers_in_contact
@@ -51,9 +52,15 @@ class LabelSet:
     gripper_uv: list[np.ndarray] = field(default_factory=list)  # NaN where the point is out of view
     world: list[np.ndarray] = field(default_factory=list)
     interaction_frame: list[int] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)  # "path: why" for recordings that could not be read
 
     def __len__(self) -> int:
         return len(self.frame)
+
+    def extend(self, other: LabelSet) -> None:
+        """Append another set's rows (and its skipped files)."""
+        for name in self.__dataclass_fields__:
+            getattr(self, name).extend(getattr(other, name))
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -78,6 +85,7 @@ class LabelSet:
         return {
             "labelled_frames": len(self),
             "windows": len(set(self.window_id)),
+            "skipped": list(self.skipped),
             "per_task": {k: {"frames": v["frames"], "windows": len(v["windows"])} for k, v in sorted(per_task.items())},
         }
 
@@ -158,7 +166,8 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
 
 
 def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON) -> LabelSet:
-    """Labels of every annotated recording in the folder."""
+    """Labels of every annotated recording in the folder; one that cannot be read is skipped (in
+    `skipped`, with why) and the others are labelled."""
     from hulc2_app.config import SimConfig
 
     env = PlayTableEnv(SimConfig(render=False))
@@ -166,8 +175,14 @@ def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DE
     for recording_id, info in store.recordings().items():
         if not Path(info["path"]).exists() or not store.windows(recording_id):
             continue
-        with Recording(info["path"]) as recording:
-            extract_recording(recording, store, env, horizon, labels)
+        part = LabelSet()  # a file that fails half-way adds nothing
+        try:
+            with Recording(info["path"]) as recording:
+                extract_recording(recording, store, env, horizon, part)
+        except (RecordingError, OSError) as exc:
+            labels.skipped.append(f"{info['path']}: {exc}")
+            continue
+        labels.extend(part)
     return labels
 
 

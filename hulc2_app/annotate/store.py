@@ -1,7 +1,8 @@
 """The annotation store: language windows over recordings in SQLite (WAL), never in the MCAP files.
 
 Every call opens its own connection, so several processes (the UI, `annotate auto`, a notebook)
-can write at once; WAL and a busy timeout serialise them without losing rows.
+can write at once; WAL and a busy timeout serialise them without losing rows. A damaged database file
+is refused with StoreError and never written to: what to salvage from it is the user's decision.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ import numpy as np
 from hulc2_app.language import clean_instruction
 
 SOURCES = ("human", "auto")
+# SQLite's primary error codes that say the file cannot be reached or written now, not that its content is bad.
+_NOT_THE_CONTENT = {sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED, sqlite3.SQLITE_PERM, sqlite3.SQLITE_READONLY,
+                    sqlite3.SQLITE_CANTOPEN, sqlite3.SQLITE_IOERR, sqlite3.SQLITE_FULL}
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS recordings (
     id TEXT PRIMARY KEY,
@@ -47,6 +51,11 @@ class AnnotationError(ValueError):
     """An annotation that cannot be stored as given; the message says what to change."""
 
 
+class StoreError(AnnotationError):
+    """The annotation database file cannot be used (damaged, not SQLite, unreadable); the message names
+    the file and what to do. An AnnotationError, so whatever reports refused annotations reports it too."""
+
+
 @dataclass(frozen=True)
 class Window:
     """A language-annotated window: frames start_frame..end_frame inclusive."""
@@ -73,18 +82,41 @@ class AnnotationStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self._connect() as conn:
+            # A file damaged past its first page opens fine and fails later, in the middle of some
+            # command: check every page now (a few ms for an annotation database), before writing.
+            if conn.execute("PRAGMA quick_check(1)").fetchone()[0] != "ok":  # its text lists pages
+                raise StoreError(self._unreadable("database disk image is malformed"))
             conn.executescript(_SCHEMA)
 
     @contextlib.contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
-        conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        """A connection; StoreError (never a write) if the file is not a readable annotation database."""
+        # SQLite takes a 0-byte file for a new database and would write a schema into it; ours are
+        # empty only between creation and the journal-mode pragma below (microseconds), so an empty one
+        # is a crash right after creation or a bad copy.
+        if self.path.is_file() and self.path.stat().st_size == 0:
+            raise StoreError(f"{self.path} is not a readable annotation database (it is empty, 0 bytes: nothing to "
+                             "salvage). Delete it or move it aside to start a new one.")
         try:
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA foreign_keys=ON")
-            conn.execute("PRAGMA busy_timeout=30000")
-            yield conn
-        finally:
-            conn.close()
+            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            try:
+                conn.execute("PRAGMA journal_mode=WAL")
+                conn.execute("PRAGMA foreign_keys=ON")
+                conn.execute("PRAGMA busy_timeout=30000")
+                yield conn
+            finally:
+                conn.close()
+        except (sqlite3.IntegrityError, sqlite3.ProgrammingError):
+            raise  # a query of this module's is wrong, not the file
+        except sqlite3.DatabaseError as exc:
+            if getattr(exc, "sqlite_errorcode", 0) & 0xFF in _NOT_THE_CONTENT:
+                raise StoreError(f"{self.path} cannot be used right now ({exc}); check that no other program "
+                                 "holds it locked, that it and its folder are writable and the disk has room") from None
+            raise StoreError(self._unreadable(str(exc))) from None
+
+    def _unreadable(self, reason: str) -> str:
+        return (f"{self.path} is not a readable annotation database ({reason}). Move it aside to start a new one; "
+                f"`sqlite3 {self.path} .recover` can salvage its rows.")
 
     # ---------------------------------------------------------------- recordings
     def register_recording(self, recording_id: str, path: str | Path, frames: int, control_hz: float) -> None:

@@ -60,6 +60,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hulc2-app {command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a file the command needs cannot be read or written: say which, no traceback
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"hulc2-app {command}: cannot use{where} ({exc.strerror or exc}); check the path and its permissions",
+              file=sys.stderr)
+        return 1
     if result is None:
         return 0
     if args.json:

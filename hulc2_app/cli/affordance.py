@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
+import time
 
 from hulc2_app.affordance.config import DEPTH_HEADS, AffordanceConfig, TrainConfig, decoder_channels_for
-from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store
+from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, store_errors_as_usage
 
 
 def _affordance_data(recordings: str, size: int, val_fraction: float, data_fraction: float, seed: int):
@@ -19,8 +21,10 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     if not os.path.isdir(recordings):
         raise UsageError(f"no recordings folder at {recordings}")
     store = open_store(recordings)
-    scan(recordings, store)
+    skipped = scan(recordings, store)[1]
     labels = extract_all(recordings, store)
+    for entry in skipped + labels.skipped:  # one bad file does not stop training on the others
+        print(f"skipped {entry}", file=sys.stderr)
     try:
         data = load_data(labels, store, os.path.join(recordings, ".cache"), size,
                          val_fraction=val_fraction, data_fraction=data_fraction, seed=seed)
@@ -29,31 +33,32 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     return data, store
 
 
+@store_errors_as_usage
 def _train(args: argparse.Namespace) -> dict:
-    import time
-
-    from hulc2_app.affordance.train import texts_to_embed, train
-    from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
-
     if not 0 < args.data_fraction <= 1:
         raise UsageError("--data-fraction must be in (0, 1]")
-    if args.epochs < 1 or (args.minutes is not None and not args.minutes > 0):  # NaN too
-        raise UsageError("--epochs must be at least 1 and --minutes positive")
+    if args.epochs < 1 or (args.minutes is not None and not 0 < args.minutes < math.inf):  # NaN too
+        raise UsageError("--epochs must be at least 1 and --minutes a positive, finite number")
     if args.size % 32 or not 32 <= args.size <= 512:
         raise UsageError("--size must be a multiple of 32 between 32 and 512")
     if not 4 <= args.width <= 128 or args.batch < 1:
         raise UsageError("--width must be in 4..128 and --batch at least 1")
     if not 0 < args.val_fraction < 1:
         raise UsageError("--val-fraction must be in (0, 1)")
+    if args.seed < 0:
+        raise UsageError("--seed must be >= 0")
     model = AffordanceConfig(image_size=args.size, width=args.width, depth_head=args.depth_head,
                              decoder_channels=decoder_channels_for(args.width))
     config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
                          val_fraction=args.val_fraction, seed=args.seed, model=model,
                          counterfactual_weight=args.counterfactual_weight, colour_swap=args.colour_swap)
-    if not config.counterfactual_weight >= 0:  # NaN too
-        raise UsageError("--counterfactual-weight must be a number >= 0")
+    if not 0 <= config.counterfactual_weight < math.inf:  # NaN too
+        raise UsageError("--counterfactual-weight must be a finite number >= 0")
     if not 0 <= config.colour_swap <= 1:
         raise UsageError("--colour-swap must be in [0, 1]")
+    from hulc2_app.affordance.train import texts_to_embed, train  # torch: seconds, so after the checks
+    from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
+
     data, _ = _affordance_data(args.recordings, args.size, args.val_fraction, args.data_fraction, args.seed)
     texts = texts_to_embed(data)
     embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
@@ -62,6 +67,7 @@ def _train(args: argparse.Namespace) -> dict:
     return {"checkpoint": out, "train_samples": len(data.train), "val_samples": len(data.val), "best": best}
 
 
+@store_errors_as_usage
 def _evaluate(args: argparse.Namespace) -> dict:
     from hulc2_app.affordance.evaluate import language_check, validation_errors
     from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
@@ -83,18 +89,23 @@ def _evaluate(args: argparse.Namespace) -> dict:
 def _predict(args: argparse.Namespace) -> dict:
     from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
     from hulc2_app.annotate.labels import static_calibration
+    from hulc2_app.language import clean_instruction
     from hulc2_app.record.reader import Recording
     from hulc2_app.record.recorder import RecordingError
 
+    try:
+        text = clean_instruction(args.text)  # before loading anything
+    except ValueError as exc:
+        raise UsageError(f"--text: {exc}") from None
     try:
         predictor = AffordancePredictor(args.checkpoint)
         with Recording(args.recording) as recording:
             frame = recording.frame(args.frame)
             calibration = static_calibration(recording)
-        prediction = predictor.predict(frame["rgb_static"], args.text, calibration)
+        prediction = predictor.predict(frame["rgb_static"], text, calibration)
     except (CheckpointError, RecordingError, IndexError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from None
-    return {"frame": args.frame, "text": args.text, **prediction.to_dict()}
+    return {"frame": args.frame, "text": text, **prediction.to_dict()}
 
 
 def add_commands(add: AddCommand) -> None:

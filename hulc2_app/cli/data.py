@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
-from hulc2_app.cli.common import AddCommand, UsageError, open_store
+from hulc2_app.cli.common import AddCommand, UsageError, open_store, store_errors_as_usage
 
 
 def _collect(args: argparse.Namespace) -> dict:
-    from hulc2_app.record.collect import collect
+    from hulc2_app.record.collect import MAX_WORKERS, collect
 
-    if args.minutes <= 0:
-        raise UsageError("--minutes must be positive")
-    if args.workers < 1:
-        raise UsageError("--workers must be at least 1")
+    if not 0 < args.minutes < math.inf:  # NaN too
+        raise UsageError("--minutes must be a positive, finite number")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise UsageError(f"--workers must be between 1 and {MAX_WORKERS} (one process and one file each)")
+    if args.seed < 0:
+        raise UsageError("--seed must be >= 0")
     report = collect(args.minutes, args.workers, args.out, args.seed, show_progress=not args.quiet)
     from hulc2_app.config import SimConfig
 
@@ -34,13 +37,20 @@ def _recover(args: argparse.Namespace) -> dict:
     from hulc2_app.record.recorder import RecordingError
     from hulc2_app.record.recovery import recover, recover_all
 
+    if not os.path.exists(args.path):
+        raise UsageError(f"{args.path} does not exist")
     try:
         results = recover_all(args.path) if os.path.isdir(args.path) else [recover(args.path)]
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
-    return {"recovered": [r.__dict__ for r in results]}
+    if not args.json:  # one line per file; the lists below are for --json
+        for result in results:
+            print(result.describe(), file=sys.stderr)
+    return {"recovered": [r.__dict__ for r in results if not r.left_alone],
+            "left_alone": [{"path": r.original, "why": r.left_alone} for r in results if r.left_alone]}
 
 
+@store_errors_as_usage
 def _annotate(args: argparse.Namespace) -> dict:
     from hulc2_app.annotate.auto import auto_annotate, scan
 
@@ -68,18 +78,24 @@ def _cache(args: argparse.Namespace) -> dict:
     from hulc2_app.record.recorder import RecordingError
     from hulc2_app.record.schemas import FINAL_SUFFIX
 
+    if not os.path.isdir(args.recordings):
+        raise UsageError(f"no recordings folder at {args.recordings}")
+    try:
+        config = CacheConfig(args.static_size, args.gripper_size)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     paths = sorted(p for p in os.listdir(args.recordings) if p.endswith(FINAL_SUFFIX))
-    config = CacheConfig(args.static_size, args.gripper_size)
     built, skipped = [], []
     for name in tqdm(paths, desc="cache", unit="recording", file=sys.stderr, disable=args.quiet):
         try:
             cached = build_cache(os.path.join(args.recordings, name), os.path.join(args.recordings, ".cache"), config)
             built.append({"recording": name, "frames": cached.frames, "folder": str(cached.folder)})
-        except RecordingError as exc:
+        except (RecordingError, OSError) as exc:  # one bad file: the rest are still built
             skipped.append({"recording": name, "problem": str(exc)})
     return {"built": built, "skipped": skipped}
 
 
+@store_errors_as_usage
 def _labels(args: argparse.Namespace) -> dict:
     from hulc2_app.annotate.auto import scan
     from hulc2_app.annotate.labels import extract_all

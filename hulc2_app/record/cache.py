@@ -21,6 +21,7 @@ from hulc2_app.record.reader import Recording, inspect
 from hulc2_app.record.recorder import RecordingError
 
 CACHE_VERSION = 1
+MIN_SIZE, MAX_SIZE = 8, 512  # pixels; the models train at 32..512 (`train affordance --size`)
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,13 @@ class CacheConfig:
 
     static_size: int = 128
     gripper_size: int = 84
+
+    def __post_init__(self) -> None:
+        for name in ("static_size", "gripper_size"):
+            size = getattr(self, name)
+            if not isinstance(size, int) or not MIN_SIZE <= size <= MAX_SIZE:
+                raise ValueError(f"the {name.replace('_', ' ')} must be a whole number of pixels in "
+                                 f"{MIN_SIZE}..{MAX_SIZE}, not {size!r}")
 
 
 ARRAYS = ("rgb_static", "rgb_gripper", "rel", "abs", "robot_obs", "scene_obs")
@@ -84,6 +92,19 @@ def build_cache(path: str | Path, root: str | Path, config: CacheConfig = CacheC
     temporary = folder.with_name(folder.name + ".building")
     shutil.rmtree(temporary, ignore_errors=True)
     temporary.mkdir(parents=True)
+    try:
+        _decode_into(temporary, path, key, config)
+        stale = [p for p in Path(root).glob(f"{path.stem}-*") if p.is_dir() and p != temporary]
+        os.replace(temporary, folder)
+    finally:  # a failed build (a bad frame, a full disk, Ctrl+C) leaves no half cache behind
+        shutil.rmtree(temporary, ignore_errors=True)
+    for old in stale:  # earlier settings or an older version of the file
+        shutil.rmtree(old, ignore_errors=True)
+    return CachedRecording(folder)
+
+
+def _decode_into(temporary: Path, path: Path, key: str, config: CacheConfig) -> None:
+    """Every frame of the recording, resized, into the arrays and meta.json of the folder being built."""
     with Recording(path) as recording:
         n = len(recording)
         shapes = {
@@ -106,8 +127,3 @@ def build_cache(path: str | Path, root: str | Path, config: CacheConfig = CacheC
         meta = {"recording_id": recording.recording_id, "frames": n, "key": key, "source": str(path),
                 "config": asdict(config), "version": CACHE_VERSION}
     (temporary / "meta.json").write_text(json.dumps(meta, indent=2))
-    stale = [p for p in Path(root).glob(f"{path.stem}-*") if p.is_dir() and p != temporary]
-    os.replace(temporary, folder)
-    for old in stale:  # earlier settings or an older version of the file
-        shutil.rmtree(old, ignore_errors=True)
-    return CachedRecording(folder)

@@ -1,17 +1,28 @@
 """`hulc2-app collect`: scripted play recorded to MCAP by parallel worker processes.
 
-Each worker owns one environment and writes one file; the parent only shows progress. A worker
-that dies leaves its file with the in-progress suffix, which recovery turns into a valid recording.
+Each worker owns one environment and writes one file; the parent only shows progress. Workers end
+with the parent, however it ends (on Linux: the parent-death signal, SIGTERM), and nothing else
+outlives it: progress goes through a queue the workers inherit, not a Manager's server process. A
+worker that dies leaves its file with the in-progress suffix, every second of it fsync'ed, which
+recovery (`hulc2-app recover`, or the app at start-up) turns into a valid recording.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
+import signal
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hulc2_app.config import SimConfig
+
+MAX_WORKERS = 64  # one process, one simulator and one file each; more is a typo, not a machine
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_progress = None  # the worker's end of the parent's progress queue (set by _init_worker)
 
 
 @dataclass
@@ -55,7 +66,25 @@ class CollectReport:
         }
 
 
-def _worker(index: int, steps: int, seed: int, out: str, progress) -> WorkerResult:
+def _init_worker(parent: int, progress) -> None:
+    """Pool initializer: keep the progress queue and die with the parent.
+
+    SIGTERM keeps its default action, so a worker whose parent died stops at once and leaves its
+    `.mcap.part` as a crash would (complete chunks up to the last second; recovery keeps them).
+    """
+    global _progress
+    _progress = progress
+    if sys.platform.startswith("linux"):
+        # Sent when the thread that started this process ends: the thread that created the pool (here,
+        # the parent's main thread) or, for a replacement of a crashed worker, the pool's own handler
+        # thread, which lives as long as the pool. Either way, the parent's end.
+        if ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent:  # the parent died before the signal was armed: nobody would send it
+        raise SystemExit(1)
+
+
+def _worker(index: int, steps: int, seed: int, out: str) -> WorkerResult:
     from hulc2_app.record.session import EnvRecording
     from hulc2_app.sim.env import PlayTableEnv
     from hulc2_app.tasks.play import scripted_play
@@ -70,7 +99,7 @@ def _worker(index: int, steps: int, seed: int, out: str, progress) -> WorkerResu
         session.step(action, obs, info)
         pending += 1
         if pending == 15:
-            progress.put(pending)
+            _progress.put(pending)
             pending = 0
 
     def on_event(event):
@@ -82,7 +111,7 @@ def _worker(index: int, steps: int, seed: int, out: str, progress) -> WorkerResu
     except Exception as exc:  # noqa: BLE001 - reported to the parent; the file stays recoverable
         return WorkerResult(index, str(session.recorder.path), session.recorder.frames, session.recorder.bytes_written,
                             0, 0, [], time.perf_counter() - started, f"{type(exc).__name__}: {exc}")
-    progress.put(pending)
+    _progress.put(pending)
     frames, size = session.recorder.frames, session.recorder.bytes_written
     path = session.close()
     return WorkerResult(index, str(path), frames, path.stat().st_size if path.exists() else size,
@@ -100,9 +129,9 @@ def collect(minutes: float, workers: int, out: str | Path, seed: int, show_progr
     Path(out).mkdir(parents=True, exist_ok=True)
     context = mp.get_context("spawn")  # each worker creates its own GL context from scratch
     started = time.perf_counter()
-    with context.Manager() as manager, context.Pool(workers) as pool:
-        progress = manager.Queue()
-        jobs = [pool.apply_async(_worker, (i, n, seed + i, out, progress)) for i, n in enumerate(shares) if n > 0]
+    progress = context.SimpleQueue()  # put() writes through at once: nothing is in flight when a job is ready
+    with context.Pool(workers, initializer=_init_worker, initargs=(os.getpid(), progress)) as pool:
+        jobs = [pool.apply_async(_worker, (i, n, seed + i, out)) for i, n in enumerate(shares) if n > 0]
         with tqdm(total=total, unit="frame", desc="collect", disable=not show_progress) as bar:
             while not all(j.ready() for j in jobs) or not progress.empty():
                 while not progress.empty():

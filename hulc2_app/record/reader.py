@@ -11,13 +11,11 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import SeekingReader
-from mcap.stream_reader import StreamReader
 from PIL import Image
 
 from hulc2_app.record import schemas
-from hulc2_app.record.recorder import RecordingError, frame_time_ns
-
-MAGIC = b"\x89MCAP0\r\n"
+from hulc2_app.record.recorder import RecordingError, frame_at, frame_time_ns
+from hulc2_app.record.salvage import MAGIC, Damage, walk_file
 
 
 @dataclass
@@ -35,6 +33,23 @@ class RecordingSummary:
     recovered: bool = False
     in_progress: bool = False
     metadata: dict[str, str] = field(default_factory=dict)
+    lost: list[tuple[int, int]] = field(default_factory=list)  # (first frame, count) dropped by recovery
+    real_rate_hz: float | None = None  # frames per wall-clock second while recording (None: not known)
+
+    @property
+    def control_hz(self) -> float | None:
+        """The recording's control rate, None if its metadata lacks a usable one."""
+        return _number(self.metadata.get("control_hz"))
+
+    @property
+    def jumps(self) -> list[int]:
+        """Frames (numbered as in the file) after which a recovered recording skips a dropped stretch."""
+        before = 0
+        out = []
+        for first, count in sorted(self.lost):
+            out.append(first - 1 - before)
+            before += count
+        return out
 
     def to_dict(self) -> dict:
         out = dict(self.__dict__)
@@ -42,66 +57,94 @@ class RecordingSummary:
         return out
 
 
-def _metadata_from_stream(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
-    """Scan a file record by record (no index needed): metadata, messages per topic, first error."""
+def _scan(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
+    """Read a file record by record, past damage (no index needed): metadata, messages per topic, and
+    what is wrong with it, with the frames where it is."""
     metadata: dict[str, str] = {}
     counts: dict[str, int] = {}
     topics: dict[int, str] = {}
-    problem = None
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f, validate_crcs=True).records:
-                kind = type(record).__name__
-                if kind == "Metadata" and record.name == schemas.METADATA_NAME:
-                    metadata = dict(record.metadata)
-                elif kind == "Channel":
-                    topics[record.id] = record.topic
-                elif kind == "Message":
-                    topic = topics.get(record.channel_id, "?")
-                    counts[topic] = counts.get(topic, 0) + 1
-        except Exception as exc:  # noqa: BLE001 - any decoding failure marks the file damaged
-            problem = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-    return metadata, counts, problem
+    problems = []
+    for record in walk_file(path):
+        if isinstance(record, Damage):
+            frames = counts.get(schemas.ROBOT_OBS, 0)
+            where = f"after frame {frames - 1}" if frames else "before the first frame"
+            rest = "" if record.end is None else f"; readable again from byte {record.end}"
+            problems.append(f"{record.reason} at byte {record.start}, {where}{rest}")
+            continue
+        kind = type(record).__name__
+        if kind == "Metadata" and record.name == schemas.METADATA_NAME:
+            metadata = dict(record.metadata)
+        elif kind == "Channel":
+            topics[record.id] = record.topic
+        elif kind == "Message":
+            topic = topics.get(record.channel_id, "?")
+            counts[topic] = counts.get(topic, 0) + 1
+    return metadata, counts, "; ".join(problems) or None
+
+
+def _number(text: str | None) -> float | None:
+    """A positive finite number from a metadata string, or None (metadata is only text from a file)."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if 0 < value < float("inf") else None
+
+
+def _unreadable(path: Path, size: int, in_progress: bool, problem: str) -> RecordingSummary:
+    return RecordingSummary(str(path), None, 0, 0.0, size, damaged=True, problem=problem, in_progress=in_progress)
 
 
 def inspect(path: str | Path, verify: bool = False) -> RecordingSummary:
-    """Summarise a recording; damaged, truncated and non-MCAP files are reported, never raised.
+    """Summarise a recording; damaged, truncated, unreadable and non-MCAP files are reported, never raised.
 
     Without verify only the summary section is read (fast, catches truncation); verify also
     decompresses every chunk and checks its CRC (catches corruption inside the file).
     """
     path = Path(path)
-    size = path.stat().st_size if path.exists() else 0
     in_progress = path.name.endswith(schemas.PART_SUFFIX)
-    base = RecordingSummary(str(path), None, 0, 0.0, size, in_progress=in_progress)
-    if not path.is_file():
-        base.damaged, base.problem = True, "file not found"
-        return base
-    with open(path, "rb") as f:
-        if f.read(len(MAGIC)) != MAGIC:
-            base.damaged, base.problem = True, "not an MCAP file (wrong magic bytes)"
-            return base
-    metadata, counts, problem = {}, {}, None
+    try:
+        if not path.is_file():
+            return _unreadable(path, 0, in_progress, "not a file (a folder?)" if path.exists() else "file not found")
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                return _unreadable(path, size, in_progress,
+                                   "empty file" if size == 0 else "not an MCAP file (wrong magic bytes)")
+        return _summarise(path, size, in_progress, verify)
+    except OSError as exc:
+        return _unreadable(path, 0, in_progress, f"cannot read the file ({exc.strerror or exc}); check its permissions")
+
+
+def _summarise(path: Path, size: int, in_progress: bool, verify: bool) -> RecordingSummary:
+    metadata, counts, problem, extra = {}, {}, None, {}
     try:
         with open(path, "rb") as f:
             reader = SeekingReader(f)
             summary = reader.get_summary()
             if summary is None or summary.statistics is None:
                 raise ValueError("no summary section")
-            metadata = next((dict(m.metadata) for m in reader.iter_metadata() if m.name == schemas.METADATA_NAME), {})
+            extra = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            metadata = extra.get(schemas.METADATA_NAME, {})
             topics = {c.id: c.topic for c in summary.channels.values()}
             counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
         if verify:
-            problem = _metadata_from_stream(path)[2]
+            problem = _scan(path)[2]
+    except OSError:
+        raise
     except Exception:  # noqa: BLE001 - no readable summary: truncated or corrupt, scan what is there
-        metadata, counts, problem = _metadata_from_stream(path)
+        metadata, counts, problem = _scan(path)
         problem = problem or "the file has no summary (it was not closed)"
     frames = counts.get(schemas.ROBOT_OBS, 0)
-    hz = float(metadata.get("control_hz", "15") or 15)
+    try:
+        lost = [(int(a), int(n)) for a, n in json.loads(extra.get(schemas.RECOVERY_METADATA, {}).get("lost", "[]"))]
+    except (ValueError, TypeError):
+        lost, problem = [], problem or "its recovery record is unreadable"
+    rate = extra.get(schemas.TIMING_METADATA, {}).get("real_rate_hz")
     return RecordingSummary(
-        str(path), metadata.get("recording_id"), frames, frames / hz, size, counts,
+        str(path), metadata.get("recording_id"), frames, frames / (_number(metadata.get("control_hz")) or 15.0), size, counts,
         damaged=problem is not None, problem=problem, recovered=metadata.get("recovered") == "true",
-        in_progress=in_progress, metadata=metadata,
+        in_progress=in_progress, metadata=metadata, lost=lost, real_rate_hz=_number(rate),
     )
 
 
@@ -110,7 +153,11 @@ def decode_jpeg(data: bytes) -> np.ndarray:
 
 
 class Recording:
-    """A finalised recording, read with random access by frame index."""
+    """A finalised recording, read with random access by frame index.
+
+    Frames are numbered 0..len-1 as they are in the file; in a recovered file whose middle was
+    unreadable, the frames after a dropped stretch follow on (their log times keep the gap).
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -120,13 +167,17 @@ class Recording:
                 f"{self.path.name} is damaged ({summary.problem}); run `hulc2-app recover {self.path}` "
                 "to keep every complete second of it"
             )
+        if summary.control_hz is None or not {"start_ns", "recording_id"} <= summary.metadata.keys():
+            raise RecordingError(f"{self.path.name} has no readable {schemas.METADATA_NAME} metadata (not a "
+                                 "recording of this app, or that record was damaged); Foxglove can still show it")
         self.summary = summary
         self.metadata = summary.metadata
-        self.control_hz = float(self.metadata["control_hz"])
+        self.control_hz = summary.control_hz
         self.start_ns = int(self.metadata["start_ns"])
         self.cameras = json.loads(self.metadata.get("cameras", "{}"))
+        self.lost = sorted(summary.lost)
         self._file = open(self.path, "rb")
-        self._reader = SeekingReader(self._file)
+        self._reader = SeekingReader(self._file, validate_crcs=True)  # a flipped bit is an error, not garbage
 
     def __len__(self) -> int:
         return self.summary.frames
@@ -135,8 +186,21 @@ class Recording:
     def recording_id(self) -> str:
         return self.metadata["recording_id"]
 
+    def _recorded(self, index: int) -> int:
+        """The frame number at recording time of the index-th frame in the file."""
+        for first, count in self.lost:
+            if index >= first:
+                index += count
+        return index
+
+    def _index(self, recorded: int) -> int:
+        return recorded - sum(count for first, count in self.lost if recorded >= first + count)
+
+    def _time(self, index: int) -> int:
+        return frame_time_ns(self.start_ns, self._recorded(index), self.control_hz)
+
     def _frame_of(self, log_time: int) -> int:
-        return int(round((log_time - self.start_ns) * self.control_hz / 1e9))
+        return self._index(frame_at(self.start_ns, log_time, self.control_hz))
 
     def iter_frames(self, start: int = 0, stop: int | None = None, images: bool = True) -> Iterator[dict]:
         """Frames start..stop-1 in order, each a dict like an observation plus rel, abs and source."""
@@ -148,28 +212,28 @@ class Recording:
         topics = [schemas.ROBOT_OBS, schemas.SCENE_OBS, schemas.ACTION, schemas.SIM_STATE]
         if images:
             topics += [schemas.STATIC_IMAGE, schemas.GRIPPER_IMAGE]
+        self._read_up_to = start - 1
         try:
             yield from self._frames(topics, start, stop)
         except (IndexError, RecordingError):
             raise
         except Exception as exc:  # noqa: BLE001 - a corrupt chunk: say so instead of a decoder traceback
             raise RecordingError(
-                f"{self.path.name} is damaged near frame {start} ({type(exc).__name__}); run "
-                f"`hulc2-app recover {self.path}` to keep every complete second of it"
+                f"{self.path.name} is damaged after frame {self._read_up_to} ({type(exc).__name__}); run "
+                f"`hulc2-app recover {self.path}` to keep every readable second of it"
             ) from exc
 
     def _frames(self, topics: list[str], start: int, stop: int) -> Iterator[dict]:
         current: dict | None = None
         for _, channel, message in self._reader.iter_messages(
-            topics=topics,
-            starting_at=frame_time_ns(self.start_ns, start, self.control_hz),
-            ending_before=frame_time_ns(self.start_ns, stop, self.control_hz),
+            topics=topics, starting_at=self._time(start), ending_before=self._time(stop - 1) + 1,
         ):
             frame = self._frame_of(message.log_time)
             if current is None or current["frame"] != frame:
                 if current is not None:
                     yield current
                 current = {"frame": frame}
+                self._read_up_to = frame  # chunks hold whole frames: damage found later lies after it
             _decode_into(current, channel.topic, message.data)
         if current is not None:
             yield current
@@ -181,7 +245,13 @@ class Recording:
         return next(self.iter_frames(index, index + 1, images))
 
     def events(self) -> list[dict]:
-        return [json.loads(m.data) for _, _, m in self._reader.iter_messages(topics=[schemas.EVENTS])]
+        """The recording's events; their frame fields numbered as the frames are."""
+        events = [json.loads(m.data) for _, _, m in self._reader.iter_messages(topics=[schemas.EVENTS])]
+        for event in events if self.lost else ():
+            for key in ("frame", "start_frame", "end_frame"):
+                if isinstance(event.get(key), int):
+                    event[key] = self._index(event[key])
+        return events
 
     def close(self) -> None:
         self._file.close()

@@ -8,6 +8,7 @@ in-progress suffix until close() writes the summary and renames it.
 from __future__ import annotations
 
 import base64
+import fcntl
 import io
 import json
 import os
@@ -15,6 +16,7 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -45,6 +47,46 @@ class RecordingError(RuntimeError):
 def frame_time_ns(start_ns: int, frame: int, control_hz: float) -> int:
     """Log time of a frame: exact multiples of the control period from the start."""
     return start_ns + int(round(frame * 1e9 / control_hz))
+
+
+def frame_at(start_ns: int, log_time: int, control_hz: float) -> int:
+    """The frame a log time belongs to (the inverse of frame_time_ns)."""
+    return int(round((log_time - start_ns) * control_hz / 1e9))
+
+
+def try_lock(file: IO[bytes]) -> bool:
+    """Take the exclusive lock that marks a recording as being written; False if someone holds it.
+
+    The recorder holds it until the file is finalised, so recovery (at start-up, `recover`, a second
+    app on the same folder) can tell a live recording from one a crash left behind. The kernel drops
+    the lock when the writer dies, SIGKILL included.
+    """
+    try:
+        fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def register_channels(writer: Writer) -> dict[str, int]:
+    """Register every topic's schema and channel with a writer; topic -> channel id.
+
+    The ids depend only on this registration order, so recovery can name the channels of chunks
+    whose channel records were lost.
+    """
+    channels = {}
+    schema_ids: dict[str, int] = {}
+    for topic, cls in schemas.PROTOBUF_TOPICS.items():
+        name = cls.DESCRIPTOR.full_name
+        if name not in schema_ids:
+            schema_ids[name] = writer.register_schema(name, "protobuf", schemas.file_descriptor_set(cls))
+        channels[topic] = writer.register_channel(topic, "protobuf", schema_ids[name])
+    metadata = {schemas.ROBOT_OBS: {"names": ",".join(ROBOT_OBS_NAMES)},
+                schemas.SCENE_OBS: {"names": ",".join(SCENE_OBS_NAMES)}}
+    for topic, (name, _) in schemas.JSON_SCHEMAS.items():
+        schema_id = writer.register_schema(name, "jsonschema", schemas.json_schema_bytes(topic))
+        channels[topic] = writer.register_channel(topic, "json", schema_id, metadata.get(topic, {}))
+    return channels
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -93,9 +135,11 @@ class Recorder:
         self.start_ns = time.time_ns()
         self._last_gripper: float | None = None
         self._file = open(self.path, "wb")
+        try_lock(self._file)  # a file created a moment ago: nobody else can hold it yet
+        self._first_write: float | None = None
         self._writer = Writer(self._file, chunk_size=1 << 40, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"hulc2-app {__version__}")
-        self._channels = self._register()
+        self._channels = register_channels(self._writer)
         self._writer.add_metadata(schemas.METADATA_NAME, {
             "recording_id": self.recording_id,
             "format_version": schemas.FORMAT_VERSION,
@@ -113,21 +157,6 @@ class Recorder:
         self._sync()
         self._closed = False
 
-    def _register(self) -> dict[str, int]:
-        channels = {}
-        schema_ids: dict[str, int] = {}
-        for topic, cls in schemas.PROTOBUF_TOPICS.items():
-            name = cls.DESCRIPTOR.full_name
-            if name not in schema_ids:
-                schema_ids[name] = self._writer.register_schema(name, "protobuf", schemas.file_descriptor_set(cls))
-            channels[topic] = self._writer.register_channel(topic, "protobuf", schema_ids[name])
-        metadata = {schemas.ROBOT_OBS: {"names": ",".join(ROBOT_OBS_NAMES)},
-                    schemas.SCENE_OBS: {"names": ",".join(SCENE_OBS_NAMES)}}
-        for topic, (name, _) in schemas.JSON_SCHEMAS.items():
-            schema_id = self._writer.register_schema(name, "jsonschema", schemas.json_schema_bytes(topic))
-            channels[topic] = self._writer.register_channel(topic, "json", schema_id, metadata.get(topic, {}))
-        return channels
-
     # ---------------------------------------------------------------- writing
     def _add(self, topic: str, log_time: int, data: bytes) -> None:
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
@@ -144,6 +173,8 @@ class Recorder:
         if self._closed:
             raise RecordingError("this recording is closed; start a new one")
         frame = self.frames
+        if self._first_write is None:
+            self._first_write = time.perf_counter()
         t = frame_time_ns(self.start_ns, frame, self.control_hz)
         stamp = _timestamp(t)
         quality = self.config.jpeg_quality
@@ -218,11 +249,24 @@ class Recorder:
     def duration_s(self) -> float:
         return self.frames / self.control_hz
 
+    @property
+    def real_rate_hz(self) -> float | None:
+        """Frames per wall-clock second so far: under the control rate when the machine cannot keep up,
+        so a minute of recording then holds less than a minute of frames."""
+        if self._first_write is None or self.frames < 2:
+            return None
+        elapsed = time.perf_counter() - self._first_write
+        return (self.frames - 1) / elapsed if elapsed > 0 else None
+
     def close(self) -> Path:
         """Write the summary, make the file durable and give it its final name."""
         if self._closed:
             return self.final_path
         self._closed = True
+        rate = self.real_rate_hz
+        if rate is not None:
+            self._writer.add_metadata(schemas.TIMING_METADATA, {"real_rate_hz": f"{rate:.3f}",
+                                                               "frames": str(self.frames)})
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())

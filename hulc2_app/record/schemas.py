@@ -15,8 +15,11 @@ from google.protobuf.descriptor_pb2 import FileDescriptorSet
 
 FORMAT_VERSION = "1"  # bump when topics or message layouts change
 METADATA_NAME = "hulc2_app"
+TIMING_METADATA = "hulc2_app.timing"  # written on close: the frame rate the machine really kept
+RECOVERY_METADATA = "hulc2_app.recovery"  # written by recovery: frames kept, frames lost, the problem
 PART_SUFFIX = ".mcap.part"  # a recording being written (or left behind by a crash)
 FINAL_SUFFIX = ".mcap"
+RECOVERING_SUFFIX = ".recovering"  # recovery's new file until it replaces the damaged one
 
 STATIC_IMAGE = "/camera/static/image"
 GRIPPER_IMAGE = "/camera/gripper/image"

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import errno
+import socket
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import viser
-
+from hulc2_app.ui.access import AccessPolicy, new_token, start_viser_server, url_host
 from hulc2_app.ui.affordance_tab import AffordanceTab
 from hulc2_app.ui.controller import AppController
 from hulc2_app.ui.recordings_tab import RecordingsTab
@@ -23,6 +24,42 @@ class ServeConfig:
     recordings: str = "recordings"
     models: str = "models"
     view_meshes: str = "full"  # "low" for browsers without a GPU
+    token: str | None = None  # None: a new one for this launch
+    allow_remote: bool = False  # accept any Host header (token and Origin still checked)
+
+
+class ListenError(OSError):
+    """The server cannot listen on the address and port asked for (in use, not this machine's, ...)."""
+
+
+def check_listen(host: str, port: int) -> int:
+    """The port (a free one for 0) after binding every address `host` stands for and letting go.
+
+    viser would move to the next port when one is taken (and wait forever when none works), so
+    a port or address that cannot be had is a ListenError here, before anything is built.
+    """
+    where = f"{url_host(host)}:{port}"
+    try:
+        infos = set(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE))
+    except socket.gaierror as exc:
+        raise ListenError(errno.EADDRNOTAVAIL, f"cannot listen on {where}: {exc.strerror}") from exc
+    sockets: list[socket.socket] = []
+    try:
+        # As asyncio binds them: SO_REUSEADDR, IPv6 sockets for IPv6 only.
+        for family, kind, proto, _, address in infos:
+            sock = socket.socket(family, kind, proto)
+            sockets.append(sock)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6:
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            sock.bind((address[0], port, *address[2:]))
+            port = sock.getsockname()[1]  # with port 0 every address takes the first one's port
+    except OSError as exc:
+        raise ListenError(exc.errno, f"cannot listen on {where}: {exc.strerror}") from exc
+    finally:
+        for sock in sockets:
+            sock.close()
+    return port
 
 
 class App:
@@ -30,8 +67,18 @@ class App:
 
     def __init__(self, config: ServeConfig = ServeConfig()) -> None:
         self.config = config
+        port = check_listen(config.host, config.port)
+        self.policy = AccessPolicy(new_token() if config.token is None else config.token, port, config.host, config.allow_remote)
         self.controller = AppController(Path(config.recordings), models=Path(config.models))
-        self.server = viser.ViserServer(host=config.host, port=config.port, label="hulc2-app", verbose=False)
+        try:
+            self.server = start_viser_server(self.policy, label="hulc2-app", verbose=False)
+            if self.server.get_port() != port:  # taken since check_listen: viser moved on
+                self.server.stop()
+                raise ListenError(errno.EADDRINUSE, f"cannot listen on {url_host(config.host)}:{port}: "
+                                                    "the port was taken while the app started")
+        except BaseException:
+            self.controller.close()
+            raise
         self.server.gui.configure_theme(control_width="large", dark_mode=False)
         self.view = SceneView(self.server, self.controller.env, self.config.view_meshes)
         tabs = self.server.gui.add_tab_group()
@@ -50,7 +97,10 @@ class App:
 
     @property
     def url(self) -> str:
-        return f"http://{self.config.host}:{self.server.get_port()}"
+        """The page to open on this machine, with the token (0.0.0.0 and :: as their loopback)."""
+        host = url_host(self.config.host)
+        host = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host, host)
+        return f"http://{host}:{self.policy.port}/?token={self.policy.token}"
 
     def close(self) -> None:
         self.affordance.close()

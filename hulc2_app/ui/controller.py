@@ -29,6 +29,17 @@ from hulc2_app.ui.sim_loop import SimLoop
 
 __all__ = ["AffordanceView", "AppController", "FrameLabel", "RecordingRow", "UserError"]
 
+SLOW_RATE_HZ = 14.0  # below this while recording, the status line warns
+SLOW_WARMUP_STEPS = 45  # the rate is measured over ~3 s of steps
+
+
+def _file_key(path: Path) -> tuple:
+    try:
+        stat = path.stat()
+    except OSError:
+        return ()
+    return stat.st_size, stat.st_mtime_ns
+
 
 @dataclass
 class RecordingRow:
@@ -94,6 +105,8 @@ class AppController:
         self._open_labels: dict[int, FrameLabel] | None = None
         self.models = ModelsController(models, self.recordings_dir, self.store)
         self._live_calibration = None
+        self._verified: dict[str, tuple[tuple, RecordingSummary]] = {}  # path -> (size, mtime), full check
+        self.recording_failure: str | None = None  # why the last recording stopped by itself, if it did
 
     def start(self) -> None:
         self.loop.start()
@@ -161,10 +174,15 @@ class AppController:
                 return session
 
             self._session = self.loop.call(begin)
+            self.recording_failure = None
             return self._session.recorder.name
 
     def stop_recording(self) -> Path:
-        """Finish the running recording: finalised, renamed and registered for annotation."""
+        """Finish the running recording: finalised, renamed and registered for annotation.
+
+        Whatever happens, no recording is running afterwards; if the file cannot be finalised the
+        error says where its frames are (every second up to now is on disk and recoverable).
+        """
         with self._lock:
             if self._session is None:
                 raise UserError("no recording is running")
@@ -174,27 +192,44 @@ class AppController:
                 self._session = None
                 return session.close()
 
-            path = self.loop.call(finish)
+            try:
+                path = self.loop.call(finish)
+            except (OSError, RecordingError) as exc:
+                raise UserError(f"the recording could not be finalised ({exc}); its frames up to the last second "
+                                f"are in {session.recorder.path.name}, which is recovered at the next start "
+                                "(or with `hulc2-app recover`)") from None
         summary = inspect(path)
-        self.store.register_recording(summary.recording_id, path, summary.frames, float(summary.metadata["control_hz"]))
+        self.store.register_recording(summary.recording_id, path, summary.frames, summary.control_hz)
         return path
 
     def _record_step(self, env: PlayTableEnv, obs: dict, info) -> None:
         session = self._session
-        if session is not None:
+        if session is None:
+            return
+        try:
             session.step(None, obs, info)
+        except (OSError, RecordingError) as exc:  # disk full, file removed: stop, keep what is on disk
+            self._session = None
+            self.recording_failure = (f"recording {session.recorder.name} stopped: {exc}; every second up to now "
+                                      f"is in {session.recorder.path.name} (recovered at the next start)")
 
     def recording_status(self) -> dict:
         session = self._session
         if session is None:
-            return {"recording": False}
+            return {"recording": False, "failure": self.recording_failure}
         rec = session.recorder
         return {"recording": True, "name": rec.name, "frames": rec.frames, "seconds": rec.duration_s,
-                "megabytes": rec.bytes_written / 1e6}
+                "megabytes": rec.bytes_written / 1e6, "failure": None}
 
     def status(self) -> dict:
-        return {"sim_hz": self.loop.rate_hz, "step_ms": self.loop.step_ms, "render_ms": self.env.render_ms,
-                **self.recording_status()}
+        """What the status line shows; `slow` is a warning when the sim cannot keep its rate while recording
+        (the recording then holds fewer frames than seconds of wall time, and its metadata says so)."""
+        hz, recording = self.loop.rate_hz, self.recording_status()
+        slow = None
+        if recording["recording"] and 0 < hz < SLOW_RATE_HZ and self.loop.steps > SLOW_WARMUP_STEPS:
+            slow = (f"the simulation runs at {hz:.1f} Hz, below its {self.env.config.control_hz:.0f} Hz: "
+                    "this machine is busy (close other browser tabs or jobs)")
+        return {"sim_hz": hz, "step_ms": self.loop.step_ms, "render_ms": self.env.render_ms, "slow": slow, **recording}
 
     # ---------------------------------------------------------------- recordings and annotation
     def recordings(self) -> list[RecordingRow]:
@@ -205,19 +240,32 @@ class AppController:
         rows = []
         paths = sorted(self.recordings_dir.glob(f"*{schemas.FINAL_SUFFIX}"), reverse=True)
         for path in paths:
-            summary = inspect(path)
+            summary = self._checked(path) or inspect(path)
             n = counts.get(summary.recording_id or "", 0)
             rows.append(RecordingRow(summary, n, n / summary.frames if summary.frames else 0.0))
         return rows
 
+    def _checked(self, path: Path) -> RecordingSummary | None:
+        """The full check (every chunk's CRC) of a file made when it was opened, if it is unchanged since."""
+        entry = self._verified.get(str(path))
+        return entry[1] if entry is not None and entry[0] == _file_key(path) else None
+
     def open_recording(self, path: str | Path) -> Recording:
-        """Open a recording for browsing; damaged or vanished files raise UserError."""
+        """Open a recording for browsing, checking every chunk first (a flipped bit inside is not in the
+        summary the list reads); damaged or vanished files raise UserError and are marked in the list."""
         path = Path(path)
         if not path.exists():
             raise UserError(f"{path.name} is gone (deleted or moved); refresh the list")
+        summary = self._checked(path)
+        if summary is None:
+            summary = inspect(path, verify=True)
+            self._verified[str(path)] = (_file_key(path), summary)
+        if summary.damaged:
+            raise UserError(f"{path.name} is damaged ({summary.problem}); run `hulc2-app recover {path}` "
+                            "to keep every readable second of it")
         try:
             recording = Recording(path)
-        except RecordingError as exc:
+        except (RecordingError, OSError) as exc:
             raise UserError(str(exc)) from None
         if self._open is not None:
             self._open.close()

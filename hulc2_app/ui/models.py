@@ -1,8 +1,8 @@
 """ModelsController: the app's side of models/ — the training job, the runs, the active checkpoint and
 the affordance model it loads (what the Train and Affordance tabs call).
 
-"Follow the live camera" predicts twice a second, so the active run is looked up from folder
-modification times and only re-read (config and metrics of every run) when one of them changes.
+"Follow the live camera" predicts twice a second and checking a run reads its weights, so the runs and
+the active one are looked up from modification times and only re-read when one of them changes.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class ModelsController:
         self._predictor: AffordancePredictor | None = None
         self._predictor_key: tuple | None = None
         self._encoder = None
-        self._active: tuple[tuple, Run | None] | None = None
+        self._listed: tuple[tuple, list[Run], Run | None] | None = None  # (file times, runs, active run)
         self._lock = threading.Lock()
 
     def close(self) -> None:
@@ -70,23 +70,28 @@ class ModelsController:
 
     # ---------------------------------------------------------------- runs
     def runs(self) -> list[Run]:
-        return list_runs(self.models_dir)
+        """Every run in models/, newest first (runs.list_runs), re-read only when models/ changed."""
+        return self._listing()[1]
 
     def active_run(self) -> Run | None:
         """The run predictions use (runs.active_run), re-read only when models/ changed."""
+        return self._listing()[2]
+
+    def _listing(self) -> tuple[tuple, list[Run], Run | None]:
         key = self._folder_times()
-        if self._active is None or self._active[0] != key:
-            self._active = (key, active_run(self.models_dir))
-        return self._active[1]
+        if self._listed is None or self._listed[0] != key:
+            runs = list_runs(self.models_dir)
+            self._listed = (key, runs, active_run(self.models_dir, runs))
+        return self._listed
 
     def _folder_times(self) -> tuple:
-        """Modification times of models/, active.json and each run folder and its kept weights: a run
-        appearing, finishing an evaluation or being chosen changes one of them."""
+        """Modification times of models/, active.json and each run folder and its files: a run appearing,
+        finishing an evaluation or being chosen changes one of them."""
         if not self.models_dir.is_dir():
             return ()
         paths = [self.models_dir, self.models_dir / ACTIVE_FILE]
         for folder in sorted(p for p in self.models_dir.iterdir() if p.is_dir()):
-            paths += [folder, folder / "model.pt", folder / "metrics.json"]
+            paths += [folder, *(folder / name for name in ("config.json", "model.pt", "metrics.json", "metrics.jsonl"))]
         return tuple((str(p), p.stat().st_mtime_ns) for p in paths if p.exists())
 
     def set_active_run(self, name: str) -> Run:
@@ -109,10 +114,14 @@ class ModelsController:
         """The active run's model, reloaded when the active run or its weights change."""
         run = self.active_run()
         if run is None:
-            raise UserError("no trained affordance model yet: train one in the Train tab "
+            broken = [r.problem for r in self.runs() if r.problem is not None]
+            raise UserError(f"no usable affordance model in {self.models_dir}: {broken[0]}" if broken else
+                            "no trained affordance model yet: train one in the Train tab "
                             "(or `hulc2-app train affordance`)")
-        weights = run.path / "model.pt"
-        key = (str(run.path), weights.stat().st_mtime_ns)
+        try:
+            key = (str(run.path), (run.path / "model.pt").stat().st_mtime_ns)
+        except OSError:
+            raise UserError(f"the run {run.name} was removed or cannot be read; pick another in the Train tab") from None
         if key != self._predictor_key:
             try:
                 predictor = AffordancePredictor(run.path, encoder=self._shared_encoder(run))

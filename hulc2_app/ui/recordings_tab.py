@@ -209,6 +209,9 @@ class RecordingsTab:
             f"**{recording.recording_id}** · {len(recording)} frames · {len(recording) / recording.control_hz:.1f} s · "
             f"{cov['windows']} annotated windows · {100 * cov['share_covered']:.0f}% of frames covered"
             + (" · recovered" if recording.summary.recovered else "")
+            + "".join(f" · frames {a}-{a + n - 1} were unreadable and dropped" for a, n in recording.lost)
+            + (f" · recorded at {rate:.1f} Hz real time" if (rate := recording.summary.real_rate_hz)
+               and rate < 0.95 * recording.control_hz else "")
         )
         self.coverage.value = float(min(100.0, 100.0 * cov["windows_per_frame"] / CALVIN_TARGET))
 

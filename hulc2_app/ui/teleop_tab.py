@@ -24,6 +24,7 @@ class TeleopTab:
                                                          wxyz=as_tuple(wxyz), depth_test=False)
         self.gizmo.on_update(self._on_gizmo)
         self.on_recording_saved = None  # set by the app: show the new file in the Recordings tab
+        self._failure_shown: str | None = None
 
         self.lock = server.gui.add_checkbox("Lock gripper top-down", initial_value=controller.lock_top_down)
         self.lock.on_update(lambda _: setattr(controller, "lock_top_down", self.lock.value))
@@ -58,16 +59,19 @@ class TeleopTab:
         try:
             if self.controller.recording:
                 path = self.controller.stop_recording()
-                self.record_button.label = "Start recording"
                 if self.on_recording_saved is not None:
                     self.on_recording_saved(path)
                 if client is not None:
                     client.add_notification("Recording saved", path.name, color="green", auto_close_seconds=5.0)
             else:
                 self.controller.start_recording()
-                self.record_button.label = "Stop recording"
         except UserError as exc:
             notify_error(client, exc)
+        finally:  # the button says what the controller is doing, also after a failure
+            self._show_recording_state()
+
+    def _show_recording_state(self) -> None:
+        self.record_button.label = "Stop recording" if self.controller.recording else "Start recording"
 
     def _reset(self, client) -> None:
         try:
@@ -85,6 +89,12 @@ class TeleopTab:
             self.static_image.image = obs["rgb_static"]
             self.gripper_image.image = obs["rgb_gripper"]
         if steps % 8 == 0:
+            failure = self.controller.recording_failure
+            if failure is not None and failure != self._failure_shown:  # a recording stopped by itself
+                self._failure_shown = failure
+                self._show_recording_state()
+                for client in self.server.get_clients().values():
+                    notify_error(client, UserError(failure))
             self.status.content = self._status_text()
 
     def _status_text(self) -> str:
@@ -94,4 +104,6 @@ class TeleopTab:
             line += f" · 🔴 **REC** {s['frames']} frames · {s['seconds']:.1f} s · {s['megabytes']:.2f} MB"
         else:
             line += " · not recording"
+        if s["slow"]:
+            line += f"\n\n⚠️ **{s['slow']}**"
         return line
