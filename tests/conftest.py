@@ -2,6 +2,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import time  # noqa: E402
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -13,6 +15,17 @@ from hulc2_app.sim.env import PlayTableEnv  # noqa: E402
 from hulc2_app.tasks.catalog import get_task  # noqa: E402
 from hulc2_app.tasks.expert import run_task  # noqa: E402
 from hulc2_app.tasks.start_states import sample_start  # noqa: E402
+
+
+def wait_for(predicate, timeout: float = 30.0, what: str = "condition", interval: float = 0.05):
+    """predicate()'s first truthy value, polled until timeout (then the test fails, naming what)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="session")

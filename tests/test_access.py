@@ -19,6 +19,7 @@ from http import HTTPStatus
 import msgspec
 import pytest
 import viser
+from conftest import wait_for
 from viser import _messages
 from websockets.datastructures import Headers
 from websockets.exceptions import InvalidStatus
@@ -145,15 +146,6 @@ def _state(app) -> tuple:
     return len(app.server.get_clients()), app.controller.loop.gripper, [w.id for w in app.controller.store.windows()]
 
 
-def _wait(predicate, timeout: float = 20.0) -> bool:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def _send(ws, message: _messages.Message) -> None:
     ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
 
@@ -171,9 +163,9 @@ def _drive(app, *, path: str = f"/?token={TOKEN}", origin: str | None = "own", h
                      subprotocols=[PROTOCOL], max_size=None, open_timeout=10) as ws:  # the scene is big
             _send(ws, _messages.ViewerCameraMessage((1.0, 0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 1.0, 0.01, 100.0,
                                                     480, 640, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
-            assert _wait(lambda: len(app.server.get_clients()) > 0), "the server never registered the client"
+            assert wait_for(lambda: len(app.server.get_clients()) > 0), "the server never registered the client"
             _send(ws, _messages.GuiUpdateMessage(app.teleop.gripper_button._impl.uuid, {"value": True}))
-            _wait(lambda: app.controller.loop.gripper < 0, timeout=5)
+            wait_for(lambda: app.controller.loop.gripper < 0, timeout=5)
     except InvalidStatus as exc:
         return exc.response.status_code
     finally:
@@ -207,11 +199,11 @@ def test_the_tokened_websocket_from_our_own_page_works(app):
     """The attacks above would have worked: this connection does what they tried."""
     assert _drive(app) is None
     assert app.controller.loop.gripper < 0, "the gripper button press did not arrive"
-    assert _wait(lambda: len(app.server.get_clients()) == 0)
+    assert wait_for(lambda: len(app.server.get_clients()) == 0)
     app.controller.set_gripper(True)
     port = app.policy.port
     assert _drive(app, path="/", cookie=f"hulc2_app_token_{port}={TOKEN}", origin=f"http://localhost:{port}") is None
-    assert _wait(lambda: len(app.server.get_clients()) == 0)
+    assert wait_for(lambda: len(app.server.get_clients()) == 0)
     app.controller.set_gripper(True)
 
 
@@ -272,7 +264,7 @@ def test_serve_on_ipv6_loopback_answers_there_with_the_token(tmp_path):
                                 env=os.environ | {"MUJOCO_GL": "egl"})
     try:
         url = f"http://[::1]:{port}/?token={TOKEN}"
-        assert _wait(lambda: url in log.read_text() or proc.poll() is not None, timeout=180), log.read_text()
+        assert wait_for(lambda: url in log.read_text() or proc.poll() is not None, timeout=180), log.read_text()
         assert proc.poll() is None, log.read_text()
         connection = http.client.HTTPConnection("::1", port, timeout=10)
         connection.request("GET", f"/?token={TOKEN}")

@@ -1,11 +1,12 @@
 """The app's server-side actions, without a browser: what every UI control calls."""
 
-import time
 
 import numpy as np
 import pytest
+from conftest import wait_for
 
 from hulc2_app.language import MAX_INSTRUCTION
+from hulc2_app.record.reader import inspect
 from hulc2_app.ui.controller import AppController, UserError
 
 
@@ -19,33 +20,29 @@ def controller(tmp_path_factory):
     c.close()
 
 
-def _wait(predicate, timeout=20.0):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    raise AssertionError("timed out")
-
-
 def test_teleop_goal_moves_the_robot_and_records(controller):
     controller.reset(3)
     tcp0 = controller.tcp_pose()[0]
     goal, wxyz = controller.goal_pose()
     controller.set_target(goal + [0.06, -0.05, -0.08], wxyz)
     controller.set_gripper(False)
+    sim_time = lambda: controller.loop.call(lambda env: (env.data.time, controller.loop.steps))  # noqa: E731
+    time0, steps0 = sim_time()
     name = controller.start_recording()
     try:
         with pytest.raises(UserError, match="already running"):
             controller.start_recording()
         with pytest.raises(UserError, match="stop the recording"):
             controller.reset(1)
-        _wait(lambda: np.linalg.norm(controller.tcp_pose()[0] - tcp0 - [0.06, -0.05, -0.08]) < 0.01)
-        time.sleep(3.5)
-        status = controller.status()
-        assert status["recording"] and status["frames"] > 40 and 13.5 < status["sim_hz"] < 16.5, status
+        wait_for(lambda: np.linalg.norm(controller.tcp_pose()[0] - tcp0 - [0.06, -0.05, -0.08]) < 0.01)
+        wait_for(lambda: controller.status()["frames"] > 40, what="40 recorded frames")
+        assert controller.status()["recording"]
     finally:
         path = controller.stop_recording()
+    time1, steps1 = sim_time()
+    # Counted, not timed: every step is 1/15 s of physics and every step while recording is a frame.
+    assert time1 - time0 == pytest.approx((steps1 - steps0) / 15, abs=1e-6)
+    assert 40 < inspect(path).frames <= steps1 - steps0
     assert path.name == f"{name}.mcap"
     with pytest.raises(UserError, match="no recording"):
         controller.stop_recording()
@@ -74,7 +71,7 @@ def test_recordings_list_marks_damaged_files_and_annotation_errors_are_clear(con
     controller.update_annotation(window.id, 1, n - 2, "move down")
     assert controller.annotations()[0].text == "move down"
     task, text = controller.suggest(0, n - 1)
-    assert task is None or text
+    assert (task, text) == (None, ""), "moving the free gripper completes no task"
     controller.delete_annotation(window.id)
     with pytest.raises(UserError, match="no annotation"):
         controller.delete_annotation(window.id)
@@ -97,3 +94,16 @@ def test_a_recording_deleted_while_open(controller, tmp_path):
             controller.open_recording(path)
     finally:
         shutil.move(moved, path)
+
+
+def test_the_oracle_suggests_the_task_a_window_shows(recorded):
+    from hulc2_app.tasks.catalog import get_task
+
+    folder, _, path, _, spans, _ = recorded
+    c = AppController(folder, models=folder / "models")
+    try:
+        c.open_recording(path)
+        for task, start, end in spans:
+            assert c.suggest(start, end) == (task.name, get_task(task.name).train[0])
+    finally:
+        c.close()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_app_controller import _wait
+from conftest import wait_for
 from test_recovery import _flipped
 
 from hulc2_app.annotate.auto import auto_annotate
@@ -46,23 +46,23 @@ def test_a_flipped_bit_is_found_on_open_and_marked(controller, second):
 
 def test_a_failing_stop_says_so_and_leaves_no_recording_running(controller):
     name = controller.start_recording()
-    _wait(lambda: controller.recording_status()["frames"] >= 20)
+    wait_for(lambda: controller.recording_status()["frames"] >= 20)
     part = controller.recordings_dir / f"{name}.mcap.part"
     part.unlink()  # the file vanished under the recorder (a user, a cleaner)
     with pytest.raises(UserError, match="could not be finalised"):
         controller.stop_recording()
     assert not controller.recording
     controller.start_recording()  # and the next one works
-    _wait(lambda: controller.recording_status()["frames"] >= 5)
+    wait_for(lambda: controller.recording_status()["frames"] >= 5)
     assert inspect(controller.stop_recording()).frames >= 5
 
 
 def test_a_slow_simulation_warns_and_the_recording_says_its_real_rate(controller):
     controller.loop.add_listener(lambda env, obs, info: time.sleep(0.085))  # a busy machine: ~10 Hz
     name = controller.start_recording()
-    _wait(lambda: controller.status()["slow"] is not None)
+    wait_for(lambda: controller.status()["slow"] is not None)
     assert "below its 15 Hz" in controller.status()["slow"]
-    _wait(lambda: controller.recording_status()["frames"] >= 30)
+    wait_for(lambda: controller.recording_status()["frames"] >= 30)
     path = controller.stop_recording()
     assert controller.status()["slow"] is None  # only while recording
     summary = inspect(path)

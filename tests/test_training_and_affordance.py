@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from conftest import wait_for
 
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
@@ -16,15 +17,6 @@ from hulc2_app.ui.images import heat_overlay
 from hulc2_app.ui.train_job import progress_of
 
 TINY = {"epochs": 1, "size": 64, "width": 8, "val_fraction": 0.45}
-
-
-def _wait(predicate, timeout=120.0, what="condition"):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +76,7 @@ def test_a_failing_job_shows_its_error_and_cancel_stops_a_job(app, tmp_path):
     assert "no affordance labels" in job.error, job.error
 
     long = app.models.start_training(name="long", epochs=500, size=64, width=8, val_fraction=0.45)
-    _wait(lambda: long.losses, what="the first training step")
+    wait_for(lambda: long.losses, timeout=120, what="the first training step")
     app.models.cancel_training()
     assert long.wait(30) == "cancelled"
     with pytest.raises(UserError, match="no training"):

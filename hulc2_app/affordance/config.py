@@ -31,7 +31,7 @@ class AffordanceConfig:
     depth_hidden: int = 256
     # "pixel": the depth is learnt as a function of where the object is in the fixed static camera's image
     # (the label pixel in training, the argmax when predicting); "reference": an MLP on the bottleneck and
-    # the language, as REFERENCE.md, which overfits on an hour of play (README, Affordances)
+    # the language, as the HULC++ paper, which overfits on an hour of play (README, Affordances)
     depth_head: str = "pixel"
     depth_octaves: int = 4  # the pixel head's input: sines and cosines at 1, 2, 4, 8 cycles per image (6: noise)
 
@@ -63,7 +63,7 @@ class TrainConfig:
     # least ~10 times a run): a pass over the validation split costs about 40 s on 2 cores, which
     # would eat most of the budget if small datasets validated after each of their short epochs
     eval_every_steps: int = 100
-    target_pixel_error: float = 8.0  # REFERENCE.md's targets, which scale the two errors in selection_score
+    target_pixel_error: float = 8.0  # the HULC++ paper's figures as targets, which scale the two errors in selection_score
     target_depth_error_m: float = 0.03
     seed: int = 0
     model: AffordanceConfig = field(default_factory=AffordanceConfig)

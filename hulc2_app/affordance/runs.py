@@ -20,12 +20,13 @@ import torch
 
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
+from hulc2_app.errors import Hulc2Error
 
 FORMAT_VERSION = 1
 ACTIVE_FILE = "active.json"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(Hulc2Error, RuntimeError):
     """A checkpoint folder that cannot be used; the message says why."""
 
 

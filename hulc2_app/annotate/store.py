@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
 
 SOURCES = ("human", "auto")
@@ -47,7 +48,7 @@ CREATE INDEX IF NOT EXISTS windows_by_recording ON windows (recording_id, start_
 """
 
 
-class AnnotationError(ValueError):
+class AnnotationError(Hulc2Error, ValueError):
     """An annotation that cannot be stored as given; the message says what to change."""
 
 

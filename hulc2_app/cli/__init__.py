@@ -16,7 +16,8 @@ from collections.abc import Sequence
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from hulc2_app.cli import affordance, data, serve, sim  # noqa: E402
-from hulc2_app.cli.common import Handler, UsageError  # noqa: E402
+from hulc2_app.cli.common import Handler  # noqa: E402
+from hulc2_app.errors import Hulc2Error  # noqa: E402
 
 _GROUPS = (serve, sim, data, affordance)
 
@@ -54,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = args.command
     try:
         result = handlers[command](args)
-    except UsageError as exc:
+    except Hulc2Error as exc:  # bad input, a bad file, a refused action: the message says what to do
         print(f"hulc2-app {command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

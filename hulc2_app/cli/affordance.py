@@ -126,7 +126,7 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--depth-head", choices=DEPTH_HEADS, default=AffordanceConfig.depth_head,
                    help="pixel: the depth is learnt as a function of the object's pixel (the camera is fixed); "
-                        "reference: an MLP on the bottleneck and the language (REFERENCE.md)")
+                        "reference: an MLP on the bottleneck and the language (the HULC++ paper's)")
     p.add_argument("--counterfactual-weight", type=float, default=TrainConfig.counterfactual_weight,
                    help="weight of the counterfactual-instruction loss (0: off)")
     p.add_argument("--colour-swap", type=float, default=TrainConfig.colour_swap,

@@ -8,11 +8,13 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+from hulc2_app.errors import Hulc2Error
+
 Handler = Callable[[argparse.Namespace], Any]
 AddCommand = Callable[[str, str, Handler], argparse.ArgumentParser]
 
 
-class UsageError(Exception):
+class UsageError(Hulc2Error):
     """Bad command-line input; printed without a traceback."""
 
 

@@ -52,7 +52,9 @@ def cache_key(path: str | Path, config: CacheConfig) -> str:
     return hashlib.sha1(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _resize(rgb: np.ndarray, size: int) -> np.ndarray:
+def resize_image(rgb: np.ndarray, size: int) -> np.ndarray:
+    """A square image at size x size (Pillow bilinear, antialiased when shrinking): how the cache stores
+    frames, so every consumer of a live frame resizes it the same way."""
     if rgb.shape[0] == size and rgb.shape[1] == size:
         return rgb
     return np.asarray(Image.fromarray(rgb).resize((size, size), Image.BILINEAR))
@@ -117,8 +119,8 @@ def _decode_into(temporary: Path, path: Path, key: str, config: CacheConfig) -> 
                   for name, (shape, dtype) in shapes.items()}
         for frame in recording.iter_frames():
             k = frame["frame"]
-            arrays["rgb_static"][k] = _resize(frame["rgb_static"], config.static_size)
-            arrays["rgb_gripper"][k] = _resize(frame["rgb_gripper"], config.gripper_size)
+            arrays["rgb_static"][k] = resize_image(frame["rgb_static"], config.static_size)
+            arrays["rgb_gripper"][k] = resize_image(frame["rgb_gripper"], config.gripper_size)
             for name in ("rel", "abs", "robot_obs", "scene_obs"):
                 arrays[name][k] = frame[name]
         for array in arrays.values():

@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 from PIL import Image
 
 from hulc2_app import __version__
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.record import schemas
 from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, SCENE_OBS_NAMES, STATE_SPEC
@@ -40,7 +41,7 @@ class RecordConfig:
     fsync: bool = True  # make each finished chunk durable, not just handed to the OS
 
 
-class RecordingError(RuntimeError):
+class RecordingError(Hulc2Error, RuntimeError):
     """A recording could not be written or read; the message says what to do."""
 
 

@@ -11,6 +11,7 @@ import mink
 import numpy as np
 
 from hulc2_app.config import IKConfig
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.scene import load_robot_model
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
@@ -18,7 +19,7 @@ ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 HOME_ARM_Q = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
 
 
-class IKError(RuntimeError):
+class IKError(Hulc2Error, RuntimeError):
     """The IK problem had no solution (it should always have one; the message says why not)."""
 
 

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from hulc2_app.config import SimConfig
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.sim.cameras import CameraCalibration, CameraRenderer, calibration
 from hulc2_app.sim.controller import HOME_ARM_Q, IKController
@@ -60,7 +61,7 @@ ROBOT_OBS_NAMES = (
 )
 
 
-class ActionError(ValueError):
+class ActionError(Hulc2Error, ValueError):
     """An action the environment cannot execute (wrong shape or non-finite values)."""
 
 
@@ -90,7 +91,7 @@ def validate_action(action: np.ndarray, kind: str) -> np.ndarray:
 
 
 class PlayTableEnv:
-    """The play table. reset() then step(action) at 15 Hz; observations as in DESIGN.md."""
+    """The play table. reset() then step(action) at 15 Hz; observations as in the README (The play table)."""
 
     def __init__(self, config: SimConfig = SimConfig()) -> None:
         self.config = config

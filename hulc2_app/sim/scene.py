@@ -13,6 +13,8 @@ from pathlib import Path
 
 import mujoco
 
+from hulc2_app.errors import Hulc2Error
+
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 ROBOT_XML = SCENES_DIR / "panda.xml"
 TABLE_XML = SCENES_DIR / "playtable.xml"
@@ -27,7 +29,7 @@ GROUP_LOW_POLY = 2
 GROUP_COLLISION = 3
 
 
-class SceneError(RuntimeError):
+class SceneError(Hulc2Error, RuntimeError):
     """The scene could not be loaded; the message says what to install or fix."""
 
 

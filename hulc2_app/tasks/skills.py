@@ -10,6 +10,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.rotations import wrap_angle, yaw_of
@@ -19,7 +20,7 @@ from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, YAW_PREFERRED, Waypoint
 SAFE_Z = 0.22  # transit height: a held block clears the door knob and the cabinet
 OPEN, CLOSED = 1.0, -1.0
 
-class SkillError(RuntimeError):
+class SkillError(Hulc2Error, RuntimeError):
     """The skill cannot run in this state (its task's preconditions do not hold)."""
 
 

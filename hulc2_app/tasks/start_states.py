@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.symbolic import satisfied, symbolic_from_layout
 
 
-class StartStateError(RuntimeError):
+class StartStateError(Hulc2Error, RuntimeError):
     """No valid start state was found for the task."""
 
 
