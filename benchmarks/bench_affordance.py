@@ -2,10 +2,10 @@
 
 Run: python benchmarks/bench_affordance.py  (the default width 16 and width 32; medians)
 
-Training steps are train.train_step as `train affordance` runs it, half the batch with a recoloured
-instruction (the share in auto-annotated play), after colour-swapping half the images (the default).
-Inference is AffordancePredictor.predict on a 200x200 frame: resize, model, heatmap softmax at 200 px,
-deprojection.
+Training steps are train.train_step as `train affordance` runs it (one process, on the device it
+would choose), half the batch with a recoloured instruction (the share in auto-annotated play), after
+colour-swapping half the images (the default). Inference is AffordancePredictor.predict on a 200x200
+frame: preprocess (the cache's resize), model, heatmap softmax at 200 px, deprojection.
 """
 
 from __future__ import annotations
@@ -18,13 +18,14 @@ import numpy as np
 import torch
 
 from hulc2_app.affordance.colour_swap import swap_colours
-from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, decoder_channels_for
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
-from hulc2_app.affordance.train import train_step
+from hulc2_app.affordance.train import TrainingPass, train_step
 from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.device import choose_device
 
 BATCH = 32
 
@@ -43,19 +44,21 @@ def main() -> None:
     encoder = SentenceEncoder(DEFAULT_MODEL)
     calibration = CameraCalibration("static", 200, 200, 40.0, np.eye(4))
     frame = np.random.default_rng(0).integers(0, 255, (200, 200, 3), dtype=np.uint8)
+    device = choose_device()
     for width in (16, 32):
-        config = AffordanceConfig(width=width, decoder_channels=decoder_channels_for(width))
-        model = AffordanceNet(config)
+        config = AffordanceConfig(width=width)
+        model = AffordanceNet(config).to(device)
+        step_model = TrainingPass(model)
         optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
         s = config.image_size
-        image, language = torch.rand(BATCH, 3, s, s), torch.randn(BATCH, 384)
-        uv, depth = torch.rand(BATCH, 2) * s, torch.randn(BATCH)
-        rows, other = np.arange(0, BATCH, 2), torch.randn(BATCH // 2, 384)
+        image, language = torch.rand(BATCH, 3, s, s, device=device), torch.randn(BATCH, 384, device=device)
+        uv, depth = torch.rand(BATCH, 2, device=device) * s, torch.randn(BATCH, device=device)
+        rows, other = np.arange(0, BATCH, 2), torch.randn(BATCH // 2, 384, device=device)
         times = []
         for _ in range(12):
             start = time.perf_counter()
             image[::2] = swap_colours(image[::2])
-            train_step(model, optimiser, TrainConfig(model=config), image, language, uv, depth, uv, rows, other)
+            train_step(step_model, optimiser, TrainConfig(model=config), image, language, uv, depth, uv, rows, other)
             times.append(time.perf_counter() - start)
         train_rate = BATCH / float(np.median(times[2:]))
         with tempfile.TemporaryDirectory() as folder:
@@ -67,7 +70,7 @@ def main() -> None:
                 predictor.predict(frame, "lift the red block", calibration)
                 latency.append(time.perf_counter() - start)
         params = sum(p.numel() for p in model.parameters()) / 1e6
-        print(f"width {config.width}, {s}px, {params:.1f} M parameters: training {train_rate:.1f} samples/s "
+        print(f"{device}: width {config.width}, {s}px, {params:.1f} M parameters: training {train_rate:.1f} samples/s "
               f"(batch {BATCH}), predict() batch 1: {np.median(latency[3:]) * 1e3:.1f} ms")
 
 

@@ -14,7 +14,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from hulc2_app.record.cache import CacheConfig, _resize, build_cache  # noqa: E402
+from hulc2_app.record.cache import CacheConfig, build_cache, resize_image  # noqa: E402
 from hulc2_app.record.collect import collect  # noqa: E402
 from hulc2_app.record.reader import Recording, inspect  # noqa: E402
 from hulc2_app.record.session import EnvRecording  # noqa: E402
@@ -59,7 +59,7 @@ def cache_vs_mcap(path: Path, cache_root: Path) -> dict:
     def from_mcap(rec: Recording):
         for start in rng.integers(0, len(rec) - length + 1, size=batch):
             for frame in rec.iter_frames(int(start), int(start) + length):
-                _resize(frame["rgb_static"], config.static_size)
+                resize_image(frame["rgb_static"], config.static_size)
 
     cache_s = []
     for _ in range(30):

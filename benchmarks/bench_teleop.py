@@ -49,31 +49,31 @@ def main() -> None:
                     state["moved_at"] = time.perf_counter()
                     streamed.set()
 
-        app.controller.loop.add_listener(after_stream)
+        app.controller.teleop.loop.add_listener(after_stream)
         latencies = []
         rng = np.random.default_rng(0)
         for _ in range(40):
             # Wait for the arm to settle, then change the goal at a random moment of the control
             # period, as a gizmo drag does (no call into the sim thread first: that would sync to it).
             time.sleep(0.6 + rng.uniform(0.0, 1 / 15))
-            goal, wxyz = app.controller.goal_pose()
+            goal, wxyz = app.controller.teleop.goal_pose()
             step = rng.uniform(-0.04, 0.04, 3)
             state["moved_at"] = None
             streamed.clear()
             state["from"] = state["tcp"].copy()
             start = time.perf_counter()
-            app.controller.set_target(goal + step, wxyz)  # what the gizmo callback does
+            app.controller.teleop.set_target(goal + step, wxyz)  # what the gizmo callback does
             streamed.wait(2.0)
             if state["moved_at"] is not None:
                 latencies.append((state["moved_at"] - start) * 1e3)
             state["from"] = None
 
-        app.controller.start_recording()
-        steps0, t0 = app.controller.loop.steps, time.perf_counter()
+        app.controller.teleop.start_recording()
+        steps0, t0 = app.controller.teleop.loop.steps, time.perf_counter()
         time.sleep(20.0)
-        rate = (app.controller.loop.steps - steps0) / (time.perf_counter() - t0)
-        frames = app.controller.recording_status()["frames"]
-        app.controller.stop_recording()
+        rate = (app.controller.teleop.loop.steps - steps0) / (time.perf_counter() - t0)
+        frames = app.controller.teleop.recording_status()["frames"]
+        app.controller.teleop.stop_recording()
         browser.close()
         app.close()
     print(f"goal change -> moved robot pose streamed: median {np.median(latencies):.0f} ms, "

@@ -3,8 +3,47 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Folders:
+    """Where the app keeps its files: the defaults of every command and of the app."""
+
+    recordings: str = "recordings"  # MCAP files, and inside it the three below
+    models: str = "models"  # training runs, one folder each
+    database: str = "annotations.sqlite3"  # language annotations (in the recordings folder)
+    cache: str = ".cache"  # training caches and feature arrays (in the recordings folder)
+    labels: str = "affordance_labels.npz"  # extracted affordance labels (in the recordings folder)
+
+    def database_path(self, recordings: str | Path) -> Path:
+        return Path(recordings) / self.database
+
+    def cache_root(self, recordings: str | Path) -> Path:
+        return Path(recordings) / self.cache
+
+    def labels_path(self, recordings: str | Path) -> Path:
+        return Path(recordings) / self.labels
+
+
+FOLDERS = Folders()
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Defaults of the data commands: scripted collection, annotation, labels and the training cache."""
+
+    collect_minutes: float = 10.0  # simulated minutes in total
+    collect_workers: int = 2
+    annotate_fraction: float = 0.01  # language-annotated windows per frame: CALVIN's "1%"
+    label_horizon: int = 30  # frames labelled before an interaction: 2 s at 15 Hz, the reference's 60 at 30 Hz
+    cache_static_size: int = 128  # px, the affordance model's input
+    cache_gripper_size: int = 84  # px, the gripper camera's own size
+
+
+DATA = DataConfig()
 
 
 @dataclass(frozen=True)

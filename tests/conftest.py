@@ -56,7 +56,7 @@ def recorded(render_env, tmp_path_factory):
     spans = []
     for task in (lift, get_task("place_in_container"), press):
         start = session.recorder.frames
-        assert run_task(env, task, on_step=session.step).success
+        assert run_task(env, task, on_step=session.step, finish=True).success
         spans.append((task, start, session.recorder.frames - 1))
     path = session.close()
     store = AnnotationStore(folder / "annotations.sqlite3")

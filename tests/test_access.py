@@ -143,7 +143,7 @@ def window(app):
 
 
 def _state(app) -> tuple:
-    return len(app.server.get_clients()), app.controller.loop.gripper, [w.id for w in app.controller.store.windows()]
+    return len(app.server.get_clients()), app.controller.teleop.loop.gripper, [w.id for w in app.controller.store.windows()]
 
 
 def _send(ws, message: _messages.Message) -> None:
@@ -165,7 +165,7 @@ def _drive(app, *, path: str = f"/?token={TOKEN}", origin: str | None = "own", h
                                                     480, 640, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
             assert wait_for(lambda: len(app.server.get_clients()) > 0), "the server never registered the client"
             _send(ws, _messages.GuiUpdateMessage(app.teleop.gripper_button._impl.uuid, {"value": True}))
-            wait_for(lambda: app.controller.loop.gripper < 0, timeout=5)
+            wait_for(lambda: app.controller.teleop.loop.gripper < 0, timeout=5)
     except InvalidStatus as exc:
         return exc.response.status_code
     finally:
@@ -198,13 +198,13 @@ def test_websockets_from_other_pages_without_the_token_or_under_another_name_cha
 def test_the_tokened_websocket_from_our_own_page_works(app):
     """The attacks above would have worked: this connection does what they tried."""
     assert _drive(app) is None
-    assert app.controller.loop.gripper < 0, "the gripper button press did not arrive"
+    assert app.controller.teleop.loop.gripper < 0, "the gripper button press did not arrive"
     assert wait_for(lambda: len(app.server.get_clients()) == 0)
-    app.controller.set_gripper(True)
+    app.controller.teleop.set_gripper(True)
     port = app.policy.port
     assert _drive(app, path="/", cookie=f"hulc2_app_token_{port}={TOKEN}", origin=f"http://localhost:{port}") is None
     assert wait_for(lambda: len(app.server.get_clients()) == 0)
-    app.controller.set_gripper(True)
+    app.controller.teleop.set_gripper(True)
 
 
 def _get(app, path: str, **headers: str) -> http.client.HTTPResponse:

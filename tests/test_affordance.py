@@ -12,7 +12,7 @@ from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss
 from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
 
-TINY = AffordanceConfig(image_size=64, width=8, decoder_channels=(64, 32, 16, 8, 4))
+TINY = AffordanceConfig(image_size=64, width=8)
 
 
 def test_shapes_follow_the_reference_layout():
@@ -205,14 +205,21 @@ def test_validation_runs_every_few_steps_and_within_the_budget(tmp_path):
     assert best["epoch"] == 1 and (tmp_path / "budget" / "model.pt").exists(), "validated before stopping"
 
 
-def test_learning_rate_decays_from_the_peak_to_the_floor():
-    from hulc2_app.affordance.config import TrainConfig
-    from hulc2_app.affordance.train import learning_rate
+def test_validation_leaves_the_model_in_the_mode_it_came_in():
+    """A predictor's model stays in eval mode after its validation errors: the language check that follows
+    must not run with batch statistics (or update them) at batch 1."""
+    from hulc2_app.affordance.train import evaluate
 
-    config = TrainConfig(lr=1e-3, lr_floor=0.1)
-    rates = [learning_rate(config, p) for p in np.linspace(0, 1, 11)]
-    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-4)
-    assert all(a > b for a, b in zip(rates[:-1], rates[1:], strict=True)) and learning_rate(config, 2.0) == pytest.approx(1e-4)
+    data, embeddings = _toy_data(), {"open the drawer": np.zeros(384, np.float32)}
+    model = AffordanceNet(TINY)
+    for mode in (False, True):
+        model.train(mode)
+        errors = evaluate(model, data, data.val, embeddings, 1.0, 0.1)
+        assert model.training is mode and errors["val_pixel_error"] >= 0
+    model.eval()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    evaluate(model, data, data.val, embeddings, 1.0, 0.1)
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items()), "no running statistics moved"
 
 
 def test_the_pixel_depth_head_learns_depth_from_where_the_object_is():

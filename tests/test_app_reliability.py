@@ -36,35 +36,35 @@ def controller(tmp_path):
 
 def test_a_flipped_bit_is_found_on_open_and_marked(controller, second):
     bad = _flipped(second, controller.recordings_dir, chunk=3, name="bad")
-    row = next(r for r in controller.recordings() if r.summary.path == str(bad))
+    row = next(r for r in controller.recordings.recordings() if r.summary.path == str(bad))
     assert not row.summary.damaged  # the summary at the end of the file is intact
     with pytest.raises(UserError, match=r"damaged .*after frame 44.*hulc2-app recover"):
-        controller.open_recording(bad)
-    row = next(r for r in controller.recordings() if r.summary.path == str(bad))
+        controller.recordings.open_recording(bad)
+    row = next(r for r in controller.recordings.recordings() if r.summary.path == str(bad))
     assert row.summary.damaged and "[damaged]" in row.label
 
 
 def test_a_failing_stop_says_so_and_leaves_no_recording_running(controller):
-    name = controller.start_recording()
-    wait_for(lambda: controller.recording_status()["frames"] >= 20)
+    name = controller.teleop.start_recording()
+    wait_for(lambda: controller.teleop.recording_status()["frames"] >= 20)
     part = controller.recordings_dir / f"{name}.mcap.part"
     part.unlink()  # the file vanished under the recorder (a user, a cleaner)
     with pytest.raises(UserError, match="could not be finalised"):
-        controller.stop_recording()
-    assert not controller.recording
-    controller.start_recording()  # and the next one works
-    wait_for(lambda: controller.recording_status()["frames"] >= 5)
-    assert inspect(controller.stop_recording()).frames >= 5
+        controller.teleop.stop_recording()
+    assert not controller.teleop.recording
+    controller.teleop.start_recording()  # and the next one works
+    wait_for(lambda: controller.teleop.recording_status()["frames"] >= 5)
+    assert inspect(controller.teleop.stop_recording()).frames >= 5
 
 
 def test_a_slow_simulation_warns_and_the_recording_says_its_real_rate(controller):
-    controller.loop.add_listener(lambda env, obs, info: time.sleep(0.085))  # a busy machine: ~10 Hz
-    name = controller.start_recording()
-    wait_for(lambda: controller.status()["slow"] is not None)
-    assert "below its 15 Hz" in controller.status()["slow"]
-    wait_for(lambda: controller.recording_status()["frames"] >= 30)
-    path = controller.stop_recording()
-    assert controller.status()["slow"] is None  # only while recording
+    controller.teleop.loop.add_listener(lambda env, obs, info: time.sleep(0.085))  # a busy machine: ~10 Hz
+    name = controller.teleop.start_recording()
+    wait_for(lambda: controller.teleop.status()["slow"] is not None)
+    assert "below its 15 Hz" in controller.teleop.status()["slow"]
+    wait_for(lambda: controller.teleop.recording_status()["frames"] >= 30)
+    path = controller.teleop.stop_recording()
+    assert controller.teleop.status()["slow"] is None  # only while recording
     summary = inspect(path)
     assert summary.real_rate_hz is not None and summary.real_rate_hz < 13, summary.real_rate_hz
     assert name in path.name
@@ -114,6 +114,6 @@ def test_the_app_starts_beside_bad_unfinished_files(tmp_path, second):
         assert len(lines) == 4 and sum(line.startswith("left ") for line in lines) == 3
         assert any(line.startswith("recovered cut.mcap.part") for line in lines)
         assert (folder / "empty.mcap.part").read_bytes() == b"" and (folder / "text.mcap.part").read_text() == "no"
-        assert any(r.summary.path.endswith("cut.mcap") for r in c.recordings())
+        assert any(r.summary.path.endswith("cut.mcap") for r in c.recordings.recordings())
     finally:
         c.close()

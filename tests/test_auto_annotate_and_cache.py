@@ -43,7 +43,7 @@ def test_auto_annotation_labels_windows_the_oracle_confirms(folder, physics_env)
     assert len(store.windows()) == 12 + again.added
 
 
-def test_cache_holds_the_decoded_frames_and_rebuilds_when_stale(folder, tmp_path):
+def test_cache_holds_the_decoded_frames_per_settings(folder, tmp_path):
     path = sorted(folder.glob("*.mcap"))[0]
     cached = build_cache(path, tmp_path, CacheConfig(static_size=200, gripper_size=84))
     with Recording(path) as rec:
@@ -55,7 +55,7 @@ def test_cache_holds_the_decoded_frames_and_rebuilds_when_stale(folder, tmp_path
     assert build_cache(path, tmp_path, CacheConfig(static_size=200, gripper_size=84)).folder == cached.folder
     small = build_cache(path, tmp_path, CacheConfig(static_size=96, gripper_size=64))
     assert small.folder != cached.folder and small["rgb_static"].shape == (600, 96, 96, 3)
-    assert not cached.folder.exists(), "the stale cache of other settings is removed"
+    assert (cached.folder / "meta.json").is_file(), "the cache of other settings stays (another consumer's)"
     batch = small.sample_windows(np.random.default_rng(0), batch=8, length=32)
     assert batch["rgb_static"].shape == (8, 32, 96, 96, 3) and batch["rel"].shape == (8, 32, 7)
     with pytest.raises(IndexError):

@@ -85,24 +85,24 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     box = page.locator("canvas").first.bounding_box()
 
     # Drag the gizmo's x arrow: the teleop goal and then the robot follow.
-    goal0 = app.controller.goal_pose()[0]
-    tcp0 = app.controller.tcp_pose()[0]
+    goal0 = app.controller.teleop.goal_pose()[0]
+    tcp0 = app.controller.teleop.tcp_pose()[0]
     grab = pixel(client.camera, goal0 + [0.13, 0, 0], box)
     drop = pixel(client.camera, goal0 + [0.23, 0, 0], box)
     page.mouse.move(*grab)
     page.mouse.down()
     page.mouse.move(*drop, steps=12)
     page.mouse.up()
-    wait_for(lambda: app.controller.goal_pose()[0][0] - goal0[0] > 0.04, what="the gizmo to move the goal")
-    wait_for(lambda: app.controller.tcp_pose()[0][0] - tcp0[0] > 0.03, what="the robot to follow")
+    wait_for(lambda: app.controller.teleop.goal_pose()[0][0] - goal0[0] > 0.04, what="the gizmo to move the goal")
+    wait_for(lambda: app.controller.teleop.tcp_pose()[0][0] - tcp0[0] > 0.03, what="the robot to follow")
     _shot(page, "teleop", tmp_path)
 
     page.get_by_role("button", name="Close gripper").click()
-    wait_for(lambda: app.controller.loop.gripper < 0, what="the gripper command")
+    wait_for(lambda: app.controller.teleop.loop.gripper < 0, what="the gripper command")
     page.get_by_role("button", name="Open gripper").wait_for()
 
     page.get_by_role("button", name="Start recording").click()
-    wait_for(lambda: app.controller.recording, what="recording to start")
+    wait_for(lambda: app.controller.teleop.recording, what="recording to start")
     started = time.time()
     time.sleep(3.0)
     page.get_by_role("button", name="Stop recording").click()
@@ -145,10 +145,10 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     time.sleep(1.5)
     canvases = [p.locator("canvas").first for p in (page, second)]
     before = [_pixels(c.screenshot()) for c in canvases]
-    goal, wxyz = app.controller.goal_pose()
-    tcp = app.controller.tcp_pose()[0]
-    app.controller.set_target(goal + [-0.12, 0.15, 0.08], wxyz)
-    wait_for(lambda: np.linalg.norm(app.controller.tcp_pose()[0] - tcp) > 0.15, what="the robot to move")
+    goal, wxyz = app.controller.teleop.goal_pose()
+    tcp = app.controller.teleop.tcp_pose()[0]
+    app.controller.teleop.set_target(goal + [-0.12, 0.15, 0.08], wxyz)
+    wait_for(lambda: np.linalg.norm(app.controller.teleop.tcp_pose()[0] - tcp) > 0.15, what="the robot to move")
     time.sleep(1.5)
     for canvas, old in zip(canvases, before, strict=True):
         changed = np.mean(np.any(np.abs(_pixels(canvas.screenshot()) - old) > 30, axis=-1))
@@ -200,9 +200,10 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
         _field(page, label).press("Enter")
     _choose(page, "Image size", "64")
     _choose(page, "Width", "8")
-    wait_for(lambda: (app.train.epochs.value, app.train.minutes.value, app.train.size.value, app.train.width.value)
+    form = app.train.inputs
+    wait_for(lambda: (form["epochs"].value, form["minutes"].value, form["image_size"].value, form["width"].value)
              == (2, 0, "64", "8"), what="the form values")
-    app.train.val_fraction.value = 0.45  # the one small recording needs a larger validation share than 0.2
+    form["val_fraction"].value = 0.45  # the one small recording needs a larger validation share than 0.2
     page.get_by_role("button", name="Start training").click()
     job = wait_for(lambda: app.controller.models.job, what="the job to start")
     page.get_by_text("Finished", exact=True).wait_for(timeout=300000)

@@ -22,8 +22,10 @@ def test_chain_preconditions_hold_step_by_step_with_distinct_categories():
             state = apply_effects(state, task.effects)
 
 
-def test_scripted_expert_runs_chains(physics_env):
+def test_scripted_expert_completes_chains_stopping_each_subtask_at_success(physics_env):
+    """Each subtask ends the step the oracle sees it done, so the next one starts from a half-finished
+    skill (an open hand around a released block, a block just lifted off a stack): the ceiling holds."""
     results = run_chains(physics_env, sample_chains(6, seed=5))
     rates, average = success_rates(results)
-    assert rates == sorted(rates, reverse=True)
-    assert average >= 4.0, [(r.tasks, [x.success for x in r.runs]) for r in results]
+    assert rates == [1.0] * CHAIN_LENGTH and average == CHAIN_LENGTH, [(r.tasks, [x.reason for x in r.runs]) for r in results]
+    assert all(run.reason is None and run.steps < 240 for r in results for run in r.runs)

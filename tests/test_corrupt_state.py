@@ -266,7 +266,7 @@ def test_a_failing_cache_build_leaves_no_building_folder(short_recording, tmp_pa
             raise OSError("No space left on device")
         return rgb
 
-    monkeypatch.setattr(cache, "_resize", fail_on_the_tenth_frame)
+    monkeypatch.setattr(cache, "resize_image", fail_on_the_tenth_frame)
     with pytest.raises(OSError, match="No space"):
         build_cache(path, tmp_path, CacheConfig(static_size=200, gripper_size=84))
     assert list(tmp_path.iterdir()) == []

@@ -3,8 +3,13 @@ from hulc2_app.tasks.play import scripted_play
 
 
 def test_one_minute_of_reset_free_play(physics_env):
-    seen = []
-    report = scripted_play(physics_env, steps=900, seed=3, on_event=seen.append)
+    seen, tcp_after = [], []
+
+    def on_event(event):
+        seen.append(event)
+        tcp_after.append(physics_env.tcp_pose()[0])
+
+    report = scripted_play(physics_env, steps=900, seed=3, on_event=on_event)
     assert report.steps == 900
     assert report.attempted >= 8 and report.events == seen
     assert report.succeeded >= 0.8 * report.attempted
@@ -12,3 +17,8 @@ def test_one_minute_of_reset_free_play(physics_env):
     for event in report.events:
         assert event.task in TASKS and 0 <= event.start_step < event.end_step <= 900
     assert all(a.end_step <= b.start_step for a, b in zip(report.events, report.events[1:], strict=False))
+    # Play finishes each skill past the oracle's success (release, rise): the hand ends clear of the
+    # table, not on the button or at the block where the task was first seen done.
+    for event, tcp in zip(report.events, tcp_after, strict=True):
+        if event.success and event.end_step < 900:
+            assert tcp[2] > 0.09, (event, tcp)

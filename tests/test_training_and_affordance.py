@@ -12,11 +12,11 @@ from conftest import wait_for
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, load_weights, save_weights, set_active
+from hulc2_app.training.settings import ConfigError
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.images import heat_overlay
-from hulc2_app.ui.train_job import progress_of
 
-TINY = {"epochs": 1, "size": 64, "width": 8, "val_fraction": 0.45}
+TINY = {"epochs": 1, "image_size": 64, "width": 8, "val_fraction": 0.45}
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +43,7 @@ def test_a_training_job_runs_to_the_end_and_its_model_predicts(app, recorded):
         app.models.start_training(name="other", **TINY)
     assert job.wait(300) == "done", list(job.log)
     assert job.progress == 1.0 and job.losses and len(job.evals) == 1 and job.result["best"]
+    assert "epoch 1: train loss" in "\n".join(job.log) and " px, " in "\n".join(job.log)
     assert seen[-1] == ("done", 1.0) and any(state == "running" for state, _ in seen)
     runs = app.models.runs()
     assert [r.name for r in runs] == ["tiny"] and runs[0].usable and len(runs[0].history) == 1
@@ -55,8 +56,8 @@ def test_a_training_job_runs_to_the_end_and_its_model_predicts(app, recorded):
     assert live.prediction.heatmap.shape == (200, 200) and abs(live.prediction.heatmap.sum() - 1) < 1e-3
     assert np.all(np.isfinite(live.prediction.world)) and live.prediction.sigma > 0
 
-    app.open_recording(recorded[2])
-    labelled = sorted(app.frame_labels())
+    app.recordings.open_recording(recorded[2])
+    labelled = sorted(app.recordings.frame_labels())
     view = app.predict_affordance("lift the red block", frame=labelled[0])
     assert view.label is not None and view.label_error_px is not None and view.label_error_px >= 0
     for text, message in (("", "empty"), ("x" * 501, "at most")):
@@ -75,7 +76,13 @@ def test_a_failing_job_shows_its_error_and_cancel_stops_a_job(app, tmp_path):
     assert job.wait(120) == "failed"
     assert "no affordance labels" in job.error, job.error
 
-    long = app.models.start_training(name="long", epochs=500, size=64, width=8, val_fraction=0.45)
+    for bad, message in (({"data_fraction": 1.5}, "data fraction must be"), ({"image_size": 50}, "multiple of 32"),
+                         ({"colour": 1}, "no such setting")):
+        with pytest.raises(ConfigError, match=message):  # checked by the config, before a child starts
+            app.models.start_training(name="bad", **bad)
+    assert not (app.models.models_dir / "bad").exists()
+
+    long = app.models.start_training(name="long", epochs=500, image_size=64, width=8, val_fraction=0.45)
     wait_for(lambda: long.losses, timeout=120, what="the first training step")
     app.models.cancel_training()
     assert long.wait(30) == "cancelled"
@@ -84,7 +91,7 @@ def test_a_failing_job_shows_its_error_and_cancel_stops_a_job(app, tmp_path):
 
 
 def test_runs_folder_active_choice_and_bad_checkpoints(tmp_path):
-    model = AffordanceConfig(image_size=64, width=8, decoder_channels=(64, 32, 16, 8, 4))
+    model = AffordanceConfig(image_size=64, width=8)
     for name in ("a", "b"):
         folder = tmp_path / name
         folder.mkdir()
@@ -112,7 +119,7 @@ def test_runs_folder_active_choice_and_bad_checkpoints(tmp_path):
 
 def test_half_precision_weights_predict_like_the_trained_model(tmp_path):
     torch.manual_seed(0)
-    config = AffordanceConfig(image_size=64, width=8, decoder_channels=(64, 32, 16, 8, 4))
+    config = AffordanceConfig(image_size=64, width=8)
     model = AffordanceNet(config).eval()
     save_weights(model, tmp_path / "model.pt")
     loaded = AffordanceNet(config).eval()
@@ -122,13 +129,7 @@ def test_half_precision_weights_predict_like_the_trained_model(tmp_path):
         a, b = model(image, language), loaded(image, language)
     assert torch.equal(a[0].flatten(1).argmax(1), b[0].flatten(1).argmax(1))
     assert torch.allclose(a[1], b[1], atol=1e-2)
-    assert not (tmp_path / "model.tmp").exists()
-
-
-def test_progress_counts_steps_or_the_time_budget():
-    assert progress_of({"step": 50, "total": 100, "elapsed_s": 1.0}, None) == 0.5
-    assert progress_of({"step": 10, "total": 100, "elapsed_s": 30.0}, 1.0) == 0.5
-    assert progress_of({"step": 100, "total": 100, "elapsed_s": 1.0}, None) == 0.99
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_heat_overlay_colours_the_peak_and_leaves_the_rest():

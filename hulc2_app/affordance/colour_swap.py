@@ -74,5 +74,5 @@ def swap_mask(image: torch.Tensor) -> torch.Tensor:
 
 def swap_colours(image: torch.Tensor) -> torch.Tensor:
     """(N, 3, H, W) images in [0, 1] with their red and blue objects' colours exchanged."""
-    swapped = torch.einsum("ij,njhw->nihw", torch.from_numpy(swap_matrix()).to(image.dtype), image).clamp(0.0, 1.0)
+    swapped = torch.einsum("ij,njhw->nihw", torch.from_numpy(swap_matrix()).to(image), image).clamp(0.0, 1.0)
     return torch.where(swap_mask(image)[:, None], swapped, image)

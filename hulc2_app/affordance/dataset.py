@@ -17,8 +17,6 @@ from hulc2_app.annotate.labels import LabelSet
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.record.cache import CacheConfig, CachedRecording, build_cache
 
-STATIC_PIXELS = 200  # labels are in the 200x200 static image
-
 
 @dataclass
 class Samples:
@@ -26,7 +24,7 @@ class Samples:
 
     recording: np.ndarray  # index into caches
     frame: np.ndarray
-    uv: np.ndarray  # label pixel in the 200x200 image
+    uv: np.ndarray  # label pixel in the 200x200 static image (preprocess.STATIC_PIXELS)
     depth: np.ndarray  # metres
     text: list[str]
     window: np.ndarray

@@ -144,7 +144,7 @@ def pixel_code(where: torch.Tensor, octaves: int) -> torch.Tensor:
     cosines at 1, 2, 4, ... cycles. A plain MLP on two numbers learns a smooth depth map slowly and
     blurs its steps (a drawer's edge); the frequencies let it fit them (README, Affordances)."""
     c = where * 2.0 - 1.0
-    angles = (c[:, :, None] * (torch.pi * 2.0 ** torch.arange(octaves, dtype=c.dtype))).flatten(1)
+    angles = (c[:, :, None] * (torch.pi * 2.0 ** torch.arange(octaves, dtype=c.dtype, device=c.device))).flatten(1)
     return torch.cat([c, torch.sin(angles), torch.cos(angles)], dim=1)
 
 

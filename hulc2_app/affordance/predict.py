@@ -9,18 +9,19 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from hulc2_app.affordance.dataset import STATIC_PIXELS
+from hulc2_app.affordance.preprocess import STATIC_PIXELS, decode_pixel, preprocess
 from hulc2_app.affordance.runs import CheckpointError, build_model, load_weights, read_config
 from hulc2_app.language import clean_instruction
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.device import choose_device
 
 __all__ = ["AffordancePredictor", "CheckpointError", "Prediction"]  # CheckpointError: what building one raises
 
 
 @dataclass
 class Prediction:
-    heatmap: np.ndarray  # (200, 200) probabilities summing to 1
-    pixel: np.ndarray  # (u, v) in the 200x200 static image
+    heatmap: np.ndarray  # (200, 200) probabilities summing to 1 (the logits upsampled, for showing)
+    pixel: np.ndarray  # (u, v) in the 200x200 static image: the centre of the model's argmax cell
     depth: float  # metres along the static camera's axis
     sigma: float
     world: np.ndarray  # deprojected 3D point
@@ -30,9 +31,10 @@ class Prediction:
 
 
 class AffordancePredictor:
-    """A checkpoint from `train affordance`, with its sentence encoder."""
+    """A checkpoint from `train affordance`, with its sentence encoder, on a device (training/device.py:
+    "auto" is CUDA when present)."""
 
-    def __init__(self, checkpoint: str | Path, encoder=None) -> None:
+    def __init__(self, checkpoint: str | Path, encoder=None, device: str = "auto") -> None:
         folder = Path(checkpoint)
         if folder.is_file():
             folder = folder.parent
@@ -41,7 +43,8 @@ class AffordancePredictor:
         self.meta = meta
         self.model = build_model(meta, folder)
         load_weights(self.model, folder / "model.pt")  # CheckpointError says what is wrong with the file
-        self.model.eval()
+        self.device = choose_device(device)
+        self.model.to(self.device).eval()
         if encoder is None:
             from hulc2_app.language import SentenceEncoder
 
@@ -50,18 +53,16 @@ class AffordancePredictor:
 
     @torch.no_grad()
     def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
-        """Where in the 200x200 static image the instruction's object is, how deep, and in 3D."""
+        """Where in the 200x200 static image the instruction's object is, how deep, and in 3D; the frame
+        goes in as training saw it (preprocess.py)."""
         text = clean_instruction(text)
-        size = self.model.config.image_size
-        image = torch.from_numpy(np.array(rgb_static)).permute(2, 0, 1)[None].float() / 255.0
-        image = F.interpolate(image, size=(size, size), mode="bilinear", align_corners=False)
-        language = torch.from_numpy(self.encoder.encode([text]))
+        image = preprocess(np.asarray(rgb_static), self.model.config.image_size).to(self.device)
+        language = torch.from_numpy(self.encoder.encode([text])).to(self.device)
         logits, mu, log_sigma = self.model(image, language)  # the pixel depth head reads it at the argmax
         heat = F.interpolate(logits[:, None], size=(STATIC_PIXELS, STATIC_PIXELS), mode="bilinear",
                              align_corners=False)[0, 0]
-        heat = torch.softmax(heat.flatten(), 0).reshape(STATIC_PIXELS, STATIC_PIXELS).numpy()
-        v, u = np.unravel_index(int(np.argmax(heat)), heat.shape)
-        pixel = np.array([u + 0.5, v + 0.5])
+        heat = torch.softmax(heat.flatten(), 0).reshape(STATIC_PIXELS, STATIC_PIXELS).cpu().numpy()
+        pixel = decode_pixel(logits)[0].astype(float)
         depth = float(mu[0]) * self.meta["depth_std"] + self.meta["depth_mean"]
         sigma = float(torch.exp(log_sigma[0])) * self.meta["depth_std"]
         world = calibration.deproject(pixel[0], pixel[1], depth)

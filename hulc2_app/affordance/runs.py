@@ -1,17 +1,16 @@
-"""Training runs on disk: the checkpoint format, the runs in a models folder and the active one.
+"""Affordance runs on disk: the checkpoint format, the runs in a models folder and the active one.
 
-A run folder (models/<run>/) holds config.json (format version, model and training settings), model.pt
-(float16 weights: half the size, no measurable change in the predictions), metrics.jsonl (one line per
-evaluation) and metrics.json (the kept evaluation). models/active.json names the run the app predicts
-with; without it the newest usable run is active. A run is usable when its model.pt is a plain tensor
-file (never unpickled freely: a file with code in it is refused, its code never run) whose weights fit
-the model config.json describes.
+A run folder (models/<run>/, written by training/run_folder.py) holds config.json (format version, model
+and training settings), model.pt (float16 weights: half the size, no measurable change in the
+predictions), metrics.jsonl (one line per evaluation) and metrics.json (the kept evaluation).
+models/active.json names the run the app predicts with; without it the newest usable run is active. A
+run is usable when its model.pt is a plain tensor file (never unpickled freely: a file with code in it is
+refused, its code never run) whose weights fit the model config.json describes.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import torch
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.training.run_folder import BEST, CONFIG, HISTORY, WEIGHTS, read_history, read_json, write_atomically, write_json
 
 FORMAT_VERSION = 1
 ACTIVE_FILE = "active.json"
@@ -33,7 +33,7 @@ class CheckpointError(Hulc2Error, RuntimeError):
 def read_config(folder: str | Path) -> dict:
     """A run's config.json, checked to be an affordance checkpoint this version can read."""
     folder = Path(folder)
-    config_path, weights = folder / "config.json", folder / "model.pt"
+    config_path, weights = folder / CONFIG, folder / WEIGHTS
     if not config_path.is_file() or not weights.is_file():
         raise CheckpointError(f"{folder} is not an affordance checkpoint (needs config.json and model.pt)")
     try:
@@ -50,22 +50,18 @@ def read_config(folder: str | Path) -> dict:
 
 
 def save_weights(model: torch.nn.Module, path: str | Path) -> None:
-    """Write a state_dict in float16, atomically (a run cancelled mid-write keeps its previous weights)."""
-    path = Path(path)
-    state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """Write a state_dict in float16 on the CPU (whatever the device it trained on), atomically (a run
+    cancelled mid-write keeps its previous weights)."""
+    state = {k: (v.half() if v.is_floating_point() else v).cpu() for k, v in model.state_dict().items()}
+    write_atomically(path, lambda f: torch.save(state, f))
 
 
 def build_model(meta: dict, folder: str | Path) -> AffordanceNet:
     """The (untrained) model a run's config describes; CheckpointError if this version cannot build it."""
-    try:
-        model_config = {"depth_head": "reference", **meta["model"]}  # runs saved before there was a choice
-        model_config["decoder_channels"] = tuple(model_config["decoder_channels"])
-        return AffordanceNet(AffordanceConfig(**model_config))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{Path(folder) / 'config.json'} describes a model this version cannot build ({exc}); "
+    try:  # runs saved before there was a choice of depth head have the reference's
+        return AffordanceNet(AffordanceConfig(**{"depth_head": "reference", **meta["model"]}))
+    except (KeyError, TypeError, ValueError) as exc:  # ValueError: ConfigError, a value out of range
+        raise CheckpointError(f"{Path(folder) / CONFIG} describes a model this version cannot build ({exc}); "
                               "retrain it with `hulc2-app train affordance`") from None
 
 
@@ -115,16 +111,8 @@ def check_run(folder: str | Path) -> dict:
     meta = read_config(folder)
     with torch.device("meta"):
         model = build_model(meta, folder)
-    _check_fits(model, _read_weights(folder / "model.pt"), folder / "model.pt")
+    _check_fits(model, _read_weights(folder / WEIGHTS), folder / WEIGHTS)
     return meta
-
-
-def _read_json(path: Path) -> dict | None:
-    try:
-        value = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        return None
-    return value if isinstance(value, dict) else None
 
 
 @dataclass(frozen=True)
@@ -158,16 +146,9 @@ def read_run(folder: str | Path) -> Run:
         check_run(folder)  # a run that cannot be loaded is listed as broken and never becomes active
     except CheckpointError as exc:
         problem = str(exc)
-    history = []
-    if (folder / "metrics.jsonl").is_file():
-        for line in (folder / "metrics.jsonl").read_text().splitlines():
-            try:
-                history.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line cut by a crash ends the history
-    config = folder / "config.json"
+    config = folder / CONFIG
     modified = config.stat().st_mtime if config.exists() else folder.stat().st_mtime
-    return Run(folder.name, folder, modified, _read_json(folder / "metrics.json"), history, problem)
+    return Run(folder.name, folder, modified, read_json(folder / BEST), read_history(folder / HISTORY), problem)
 
 
 def list_runs(models_dir: str | Path) -> list[Run]:
@@ -175,7 +156,7 @@ def list_runs(models_dir: str | Path) -> list[Run]:
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         return []
-    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / "config.json").exists()]
+    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / CONFIG).exists()]
     return sorted(runs, key=lambda r: r.modified, reverse=True)
 
 
@@ -183,7 +164,7 @@ def active_run(models_dir: str | Path, runs: list[Run] | None = None) -> Run | N
     """The run named in active.json if it is usable, else the newest usable run, else None; `runs` is
     list_runs(models_dir) when the caller has it already."""
     models_dir = Path(models_dir)
-    chosen = (_read_json(models_dir / ACTIVE_FILE) or {}).get("affordance")
+    chosen = (read_json(models_dir / ACTIVE_FILE) or {}).get("affordance")
     runs = [r for r in (list_runs(models_dir) if runs is None else runs) if r.usable]
     return next((r for r in runs if r.name == chosen), runs[0] if runs else None)
 
@@ -192,12 +173,10 @@ def set_active(models_dir: str | Path, name: str) -> Run:
     """Make a run the one predictions use; refuses runs that cannot be loaded."""
     models_dir = Path(models_dir)
     folder = models_dir / name
-    if not (folder / "config.json").exists():
+    if not (folder / CONFIG).exists():
         raise CheckpointError(f"no run called {name!r} in {models_dir}")
     run = read_run(folder)
     if run.problem is not None:
         raise CheckpointError(run.problem)
-    tmp = models_dir / (ACTIVE_FILE + ".tmp")
-    tmp.write_text(json.dumps({"affordance": name}))
-    os.replace(tmp, models_dir / ACTIVE_FILE)
+    write_json(models_dir / ACTIVE_FILE, {"affordance": name})
     return run

@@ -1,16 +1,17 @@
 """Training the affordance model: `hulc2-app train affordance`.
 
-Each run writes models/<run>/: config.json (model, training settings, seed, depth normalisation,
-language model, format version), model.pt (the best weights by validation selection score, see
-runs.py), metrics.jsonl (one line per evaluation, for the Train tab's plots) and metrics.json (the
-best evaluation). "Best" is the lowest selection score: the pixel and depth errors, each divided by its
-target, summed, so the kept checkpoint is good at both where and how far. Progress goes to stdout (or
-the given log) as JSON lines, which the Train tab's job runner reads.
+Each run writes models/<run>/ (training/run_folder.py): config.json (model, training settings, seed,
+depth normalisation, language model, format version), model.pt (the best weights by validation
+selection score, see runs.py), metrics.jsonl (one line per evaluation, for the Train tab's plots) and
+metrics.json (the best evaluation). "Best" is the lowest selection score: the pixel and depth errors,
+each divided by its target, summed, so the kept checkpoint is good at both where and how far. Progress
+goes to the given log as JSON lines (training/events.py), which the Train tab's job runner reads. The
+device, the processes under torchrun, the schedule and the budget are the training runtime's
+(hulc2_app/training/).
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -18,31 +19,38 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours
 from hulc2_app.affordance.config import TrainConfig
 from hulc2_app.affordance.counterfactual import counterfactuals
-from hulc2_app.affordance.dataset import STATIC_PIXELS, AffordanceData, Samples
+from hulc2_app.affordance.dataset import AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
+from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
 from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+from hulc2_app.training.device import choose_device, seed_everything
+from hulc2_app.training.distributed import Runtime
+from hulc2_app.training.events import EventLog
+from hulc2_app.training.run_folder import RunFolder
+from hulc2_app.training.schedule import Budget, cosine_lr
+from hulc2_app.training.settings import ConfigError
 
 
 def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, texts: list[str],
            embeddings: dict[str, np.ndarray], depth_mean: float, depth_std: float,
-           rng: np.random.Generator | None = None, shift_pad: int = 0, swap: np.ndarray | None = None
-           ) -> tuple[torch.Tensor, ...]:
-    """(image, language, label pixel, normalised depth, unshifted label pixel) tensors; rows in `swap`
-    are shown colour-swapped (their texts must be colour_swapped already). The depth is learnt at the
-    unshifted pixel: a shifted image is a training trick, the camera never moves."""
-    scale = data.image_size / STATIC_PIXELS
-    image = torch.from_numpy(data.images(samples, index)).permute(0, 3, 1, 2).float() / 255.0
+           rng: np.random.Generator | None = None, shift_pad: int = 0, swap: np.ndarray | None = None,
+           device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
+    """(image, language, label pixel, normalised depth, unshifted label pixel) tensors on the device; rows
+    in `swap` are shown colour-swapped (their texts must be colour_swapped already). The depth is learnt at
+    the unshifted pixel: a shifted image is a training trick, the camera never moves."""
+    image = preprocess(data.images(samples, index), data.image_size).to(device)
     if swap is not None and swap.any():
         image[swap] = swap_colours(image[swap])
-    language = torch.from_numpy(np.stack([embeddings[t] for t in texts]))
-    uv = place = torch.from_numpy(samples.uv[index] * scale)
+    language = torch.from_numpy(np.stack([embeddings[t] for t in texts])).to(device)
+    uv = place = torch.from_numpy(to_model_pixels(samples.uv[index], data.image_size)).to(device)
     if rng is not None and shift_pad > 0:
         image, uv = random_shift(image, place, shift_pad, rng)
-    depth = torch.from_numpy((samples.depth[index] - depth_mean) / depth_std)
+    depth = torch.from_numpy((samples.depth[index] - depth_mean) / depth_std).to(device)
     return image, language, uv, depth, place
 
 
@@ -53,28 +61,27 @@ def random_shift(image: torch.Tensor, uv: torch.Tensor, pad: int, rng: np.random
     padded = torch.nn.functional.pad(image, (pad, pad, pad, pad), mode="replicate")
     offsets = rng.integers(0, 2 * pad + 1, size=(len(image), 2))
     out = torch.stack([padded[i, :, y:y + size, x:x + size] for i, (x, y) in enumerate(offsets)])
-    shifted = uv + torch.from_numpy(pad - offsets).to(uv.dtype)
+    shifted = uv + torch.from_numpy(pad - offsets).to(uv)
     return out, shifted.clamp(0, size - 1)
 
 
 @torch.no_grad()
 def evaluate(model: AffordanceNet, data: AffordanceData, samples: Samples, embeddings: dict[str, np.ndarray],
              depth_mean: float, depth_std: float, batch_size: int = 64) -> dict:
-    """Median pixel error (200x200 image) of the argmax and median depth error (m) of mu."""
+    """Median pixel error (200x200 image) of the argmax and median depth error (m) of mu, in eval mode; the
+    model is left in the mode it came in (a predictor's stays in eval mode for the language check after)."""
+    training = model.training
     model.eval()
     pixel_errors, depth_errors = [], []
-    scale = STATIC_PIXELS / data.image_size
+    device = next(model.parameters()).device
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))
         image, language, *_ = _batch(data, samples, index, [samples.text[i] for i in index], embeddings,
-                                     depth_mean, depth_std)
+                                     depth_mean, depth_std, device=device)
         logits, mu, _ = model(image, language)
-        flat = logits.flatten(1).argmax(dim=1)
-        w = logits.shape[-1]
-        pred = torch.stack([flat % w, flat // w], dim=1).float().numpy() * scale + scale / 2
-        pixel_errors.append(np.linalg.norm(pred - samples.uv[index], axis=1))
-        depth_errors.append(np.abs(mu.numpy() * depth_std + depth_mean - samples.depth[index]))
-    model.train()
+        pixel_errors.append(np.linalg.norm(decode_pixel(logits) - samples.uv[index], axis=1))
+        depth_errors.append(np.abs(mu.cpu().numpy() * depth_std + depth_mean - samples.depth[index]))
+    model.train(training)
     return {"val_pixel_error": float(np.median(np.concatenate(pixel_errors))),
             "val_depth_error_m": float(np.median(np.concatenate(depth_errors)))}
 
@@ -108,17 +115,34 @@ def _counterfactual_batch(texts: list[str], embeddings: dict[str, np.ndarray], r
     return np.array(rows, dtype=int), torch.from_numpy(np.stack(vectors)) if vectors else torch.zeros(0)
 
 
-def train_step(model: AffordanceNet, optimiser: torch.optim.Optimizer, config: TrainConfig, image: torch.Tensor,
+class TrainingPass(nn.Module):
+    """The model's forward as a training step runs it: the images encoded once, decoded with their
+    instructions (the depth read at `place`) and, on `rows`, with counterfactual ones. One module, so that
+    DDP (training/distributed.py) sees both decoder passes and averages their gradients."""
+
+    def __init__(self, model: AffordanceNet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, image: torch.Tensor, language: torch.Tensor, place: torch.Tensor, rows: np.ndarray,
+                other_language: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        features = self.model.encode(image)  # shared by the instruction and its counterfactual
+        logits, mu, log_sigma = self.model.decode(features, language, where=place)
+        other = self.model.decode([f[rows] for f in features], other_language)[0] if len(rows) else None
+        return logits, mu, log_sigma, other
+
+
+def train_step(step_model: nn.Module, optimiser: torch.optim.Optimizer, config: TrainConfig, image: torch.Tensor,
                language: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, place: torch.Tensor, rows: np.ndarray,
                other_language: torch.Tensor) -> tuple[float, float, float]:
-    """One optimiser step: the affordance loss (heatmap at uv, depth at place: the label pixel before any
-    shift), plus the counterfactual loss on `rows` (the samples that have a counterfactual instruction,
-    embedded in other_language). Returns (loss, heatmap, depth) losses."""
-    features = model.encode(image)  # shared by the instruction and its counterfactual
-    logits, mu, log_sigma = model.decode(features, language, where=place)
+    """One optimiser step of a TrainingPass (or its DDP wrapper): the affordance loss (heatmap at uv, depth
+    at place: the label pixel before any shift), plus the counterfactual loss on `rows` (the samples that
+    have a counterfactual instruction, embedded in other_language). Returns (loss, heatmap, depth) losses."""
+    if config.counterfactual_weight <= 0:
+        rows = rows[:0]
+    logits, mu, log_sigma, other_logits = step_model(image, language, place, rows, other_language)
     loss, heat, depth_loss = affordance_loss(logits, mu, log_sigma, uv, depth)
-    if config.counterfactual_weight > 0 and len(rows):
-        other_logits = model.decode([f[rows] for f in features], other_language)[0]
+    if other_logits is not None:
         loss = loss + config.counterfactual_weight * counterfactual_loss(logits[rows], other_logits, uv[rows])
     optimiser.zero_grad()
     loss.backward()
@@ -134,13 +158,6 @@ def _parameter_groups(model: AffordanceNet, config: TrainConfig) -> list[dict]:
     return groups + ([{"params": head, "lr_scale": config.depth_lr / config.lr}] if head else [])
 
 
-def learning_rate(config: TrainConfig, progress: float) -> float:
-    """Cosine decay from lr to lr * lr_floor as progress (0..1, steps or minutes used) goes to 1, the
-    usual schedule for a fixed budget: large steps early, small ones while the last epochs settle."""
-    shape = 0.5 * (1.0 + np.cos(np.pi * min(max(progress, 0.0), 1.0)))
-    return config.lr * (config.lr_floor + (1.0 - config.lr_floor) * shape)
-
-
 def selection_score(metrics: dict, config: TrainConfig) -> float:
     """Pixel and depth errors relative to their targets, summed (lower is better; 2.0 = both on target)."""
     return (metrics["val_pixel_error"] / config.target_pixel_error
@@ -148,71 +165,78 @@ def selection_score(metrics: dict, config: TrainConfig) -> float:
 
 
 def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Path, config: TrainConfig,
-          language_model: str, log=sys.stdout) -> dict:
+          language_model: str, log=sys.stdout, runtime: Runtime | None = None) -> dict:
     """Train, validating every eval_every_steps (at epoch ends); the model with the best selection_score
-    is kept. With a minutes budget no epoch starts that would end, validated, past it."""
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    model = AffordanceNet(config.model)
+    is kept. With a minutes budget no epoch starts that would end, validated, past it. `runtime` is this
+    process's device and place under torchrun (training/distributed.py); by default one process on
+    config.device. Returns the kept evaluation (empty on ranks other than 0, which do not validate)."""
+    runtime = runtime or Runtime(choose_device(config.device))
+    if config.batch_size < runtime.world_size:
+        raise ConfigError(f"batch size must be at least the number of training processes ({runtime.world_size})")
+    seed_everything(config.seed)
+    rng = np.random.default_rng(config.seed + runtime.rank)  # rank 0 draws the epoch orders (Runtime.shared)
+    model = AffordanceNet(config.model).to(runtime.device)
     optimiser = torch.optim.Adam(_parameter_groups(model, config), lr=config.lr)
+    step_model = runtime.wrap(TrainingPass(model))
     depth_mean = float(np.mean(data.train.depth))
     depth_std = float(np.std(data.train.depth) + 1e-3)
-    meta = {"format_version": FORMAT_VERSION, "kind": "affordance", "language_model": language_model,
-            "depth_mean": depth_mean, "depth_std": depth_std, "train": asdict(config),
-            "model": config.model.to_dict(), "train_samples": len(data.train), "val_samples": len(data.val)}
-    (out / "config.json").write_text(json.dumps(meta, indent=2))
+    run = RunFolder(out) if runtime.is_main else None
+    events = EventLog(log if runtime.is_main else None)
+    if run is not None:
+        run.write_config({"format_version": FORMAT_VERSION, "kind": "affordance", "language_model": language_model,
+                          "depth_mean": depth_mean, "depth_std": depth_std, "train": asdict(config),
+                          "model": config.model.to_dict(), "train_samples": len(data.train),
+                          "val_samples": len(data.val), "device": str(runtime.device),
+                          "processes": runtime.world_size})
     best: dict = {}
-    started = time.perf_counter()
     steps_per_epoch = max(1, len(data.train) // config.batch_size)
     total = config.epochs * steps_per_epoch
+    budget = Budget(total, config.minutes)
     step = 0
     eval_interval = min(config.eval_every_steps, max(1, total // 10))
     since_eval, epoch_s, eval_s = 0, 0.0, 0.0
-    with open(out / "metrics.jsonl", "w") as metrics_file:
+    try:
         for epoch in range(1, config.epochs + 1):
             epoch_started = time.perf_counter()
-            order = rng.permutation(len(data.train))
+            order = runtime.shared(rng.permutation(len(data.train)))
             losses = []
             for b in range(steps_per_epoch):
-                index = order[b * config.batch_size:(b + 1) * config.batch_size]
-                progress = step / total
-                if config.minutes is not None:
-                    progress = max(progress, (time.perf_counter() - started) / (config.minutes * 60))
+                index = order[b * config.batch_size:(b + 1) * config.batch_size][runtime.rows()]
                 for group in optimiser.param_groups:
-                    group["lr"] = learning_rate(config, progress) * group["lr_scale"]
+                    group["lr"] = cosine_lr(config.lr, config.lr_floor, budget.progress(step)) * group["lr_scale"]
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
                                             config.colour_swap, rng)
                 batch = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std, rng,
-                               config.shift_pad, swap)
+                               config.shift_pad, swap, runtime.device)
                 rows, other = _counterfactual_batch(texts, embeddings, rng)
-                loss, heat, depth_loss = train_step(model, optimiser, config, *batch, rows, other)
+                loss, heat, depth_loss = train_step(step_model, optimiser, config, *batch, rows,
+                                                    other.to(runtime.device))
                 losses.append(float(loss))
                 step += 1
-                print(json.dumps({"event": "step", "step": step, "total": total, "epoch": epoch,
-                                  "loss": loss, "heatmap_loss": heat, "depth_loss": depth_loss,
-                                  "elapsed_s": time.perf_counter() - started}), file=log, flush=True)
+                events.step(step, total, epoch, budget.progress(step), budget.elapsed_s, loss=loss,
+                            heatmap_loss=heat, depth_loss=depth_loss)
             epoch_s = time.perf_counter() - epoch_started
             since_eval += steps_per_epoch
             # stop when another epoch and its validation would end past the budget, validating first
-            over = (config.minutes is not None
-                    and time.perf_counter() - started + epoch_s + eval_s > config.minutes * 60)
+            over = runtime.agree(budget.would_overrun(epoch_s + eval_s))
             if not (since_eval >= eval_interval or epoch == config.epochs or over):
                 continue
-            since_eval, eval_started = 0, time.perf_counter()
-            metrics = {"epoch": epoch, "step": step, "train_loss": float(np.mean(losses)),
-                       **evaluate(model, data, data.val, embeddings, depth_mean, depth_std),
-                       "elapsed_s": time.perf_counter() - started}
-            eval_s = time.perf_counter() - eval_started
-            metrics["score"] = selection_score(metrics, config)
-            metrics_file.write(json.dumps(metrics) + "\n")
-            metrics_file.flush()
-            print(json.dumps({"event": "eval", **metrics}), file=log, flush=True)
-            if not best or metrics["score"] < best["score"]:
-                best = metrics
-                save_weights(model, out / "model.pt")
-                (out / "metrics.json").write_text(json.dumps(best, indent=2))
+            since_eval = 0
+            if run is not None:
+                eval_started = time.perf_counter()
+                metrics = {"epoch": epoch, "step": step, "train_loss": float(np.mean(losses)),
+                           **evaluate(model, data, data.val, embeddings, depth_mean, depth_std),
+                           "elapsed_s": budget.elapsed_s}
+                eval_s = time.perf_counter() - eval_started
+                metrics["score"] = selection_score(metrics, config)
+                run.add_evaluation(metrics)
+                events.evaluation(metrics)
+                if not best or metrics["score"] < best["score"]:
+                    best = metrics
+                    run.keep(metrics, lambda path: save_weights(model, path))
             if over:
                 break
+    finally:
+        if run is not None:
+            run.close()
     return best

@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.annotate.store import AnnotationError, AnnotationStore
+from hulc2_app.config import DATA, SimConfig
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.schemas import FINAL_SUFFIX
 
-CALVIN_FRACTION = 0.01  # annotated windows ~ 1% of frames
+CALVIN_FRACTION = DATA.annotate_fraction
 WINDOW_RANGE = (32, 64)
 
 
@@ -56,8 +57,7 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
                   window_range: tuple[int, int] = WINDOW_RANGE, max_tries_per_window: int = 30) -> AutoReport:
     """Add about fraction x frames oracle-checked windows to the store, spread over the recordings."""
     if not 0 < fraction <= 1:
-        raise ValueError(f"--fraction must be in (0, 1], got {fraction}")
-    from hulc2_app.config import SimConfig
+        raise AnnotationError(f"the share of frames to annotate must be in (0, 1] (CALVIN's is 0.01), got {fraction}")
     from hulc2_app.sim.env import PlayTableEnv
     from hulc2_app.tasks.catalog import get_task
     from hulc2_app.tasks.oracle import detect

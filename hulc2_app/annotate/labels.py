@@ -18,13 +18,15 @@ from pathlib import Path
 import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.config import DATA, SimConfig
 from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.sim.contacts import fingers_in_contact
 from hulc2_app.sim.env import PlayTableEnv
-from hulc2_app.tasks.symbolic import fingers_in_contact
+from hulc2_app.sim.observation import Frame
 
-DEFAULT_HORIZON = 30  # frames: 2 s at 15 Hz, as the reference's 60 frames at 30 Hz
+DEFAULT_HORIZON = DATA.label_horizon
 CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the close command
 
 
@@ -95,7 +97,7 @@ def static_calibration(recording: Recording) -> CameraCalibration:
     return CameraCalibration(cam["name"], cam["width"], cam["height"], cam["fovy_deg"], np.array(cam["cam_to_world"]))
 
 
-def find_interactions(frames: list[dict], env: PlayTableEnv) -> Iterator[Interaction]:
+def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Interaction]:
     """Grasps and presses in a recording's frames (no images needed), in order."""
     last_open = 0
     waiting_for_touch = False  # closed on nothing: the first touch later is a press or a push
@@ -119,7 +121,7 @@ def find_interactions(frames: list[dict], env: PlayTableEnv) -> Iterator[Interac
         previous = gripper
 
 
-def _touches_while_closing(frames: list[dict], k: int, env: PlayTableEnv) -> bool:
+def _touches_while_closing(frames: list[Frame], k: int, env: PlayTableEnv) -> bool:
     for j in range(k, min(k + CONTACT_WAIT, len(frames))):
         if frames[j]["rel"][6] > 0:
             return False
@@ -131,7 +133,7 @@ def _touches_while_closing(frames: list[dict], k: int, env: PlayTableEnv) -> boo
 
 def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTableEnv,
                       horizon: int = DEFAULT_HORIZON, out: LabelSet | None = None,
-                      frames: list[dict] | None = None) -> LabelSet:
+                      frames: list[Frame] | None = None) -> LabelSet:
     """Labels of one recording's annotated frames (frames: its image-less frames, if already read)."""
     out = out if out is not None else LabelSet()
     windows = store.windows(recording.recording_id)
@@ -168,7 +170,6 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
 def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON) -> LabelSet:
     """Labels of every annotated recording in the folder; one that cannot be read is skipped (in
     `skipped`, with why) and the others are labelled."""
-    from hulc2_app.config import SimConfig
 
     env = PlayTableEnv(SimConfig(render=False))
     labels = LabelSet()

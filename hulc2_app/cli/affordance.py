@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
 
-from hulc2_app.affordance.config import DEPTH_HEADS, AffordanceConfig, TrainConfig, decoder_channels_for
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
 from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, store_errors_as_usage
+from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
 
 
 def _affordance_data(recordings: str, size: int, val_fraction: float, data_fraction: float, seed: int):
@@ -34,36 +34,27 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
 
 
 @store_errors_as_usage
-def _train(args: argparse.Namespace) -> dict:
-    if not 0 < args.data_fraction <= 1:
-        raise UsageError("--data-fraction must be in (0, 1]")
-    if args.epochs < 1 or (args.minutes is not None and not 0 < args.minutes < math.inf):  # NaN too
-        raise UsageError("--epochs must be at least 1 and --minutes a positive, finite number")
-    if args.size % 32 or not 32 <= args.size <= 512:
-        raise UsageError("--size must be a multiple of 32 between 32 and 512")
-    if not 4 <= args.width <= 128 or args.batch < 1:
-        raise UsageError("--width must be in 4..128 and --batch at least 1")
-    if not 0 < args.val_fraction < 1:
-        raise UsageError("--val-fraction must be in (0, 1)")
-    if args.seed < 0:
-        raise UsageError("--seed must be >= 0")
-    model = AffordanceConfig(image_size=args.size, width=args.width, depth_head=args.depth_head,
-                             decoder_channels=decoder_channels_for(args.width))
-    config = TrainConfig(epochs=args.epochs, minutes=args.minutes, batch_size=args.batch, data_fraction=args.data_fraction,
-                         val_fraction=args.val_fraction, seed=args.seed, model=model,
-                         counterfactual_weight=args.counterfactual_weight, colour_swap=args.colour_swap)
-    if not 0 <= config.counterfactual_weight < math.inf:  # NaN too
-        raise UsageError("--counterfactual-weight must be a finite number >= 0")
-    if not 0 <= config.colour_swap <= 1:
-        raise UsageError("--colour-swap must be in [0, 1]")
+def _train(args: argparse.Namespace) -> dict | None:
+    try:  # before torch loads: a bad number is refused at once
+        config = training_config(values_from(args, TrainConfig, AffordanceConfig))
+    except ConfigError as exc:
+        raise UsageError(on_command_line(exc, TrainConfig, AffordanceConfig)) from None
     from hulc2_app.affordance.train import texts_to_embed, train  # torch: seconds, so after the checks
     from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
+    from hulc2_app.training.distributed import training_runtime
 
-    data, _ = _affordance_data(args.recordings, args.size, args.val_fraction, args.data_fraction, args.seed)
-    texts = texts_to_embed(data)
-    embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
+    # under torchrun every process runs this; without it, one process on config.device
     out = args.out or os.path.join("models", f"affordance-{time.strftime('%Y%m%d-%H%M%S')}")
-    best = train(data, embeddings, out, config, DEFAULT_MODEL, log=sys.stderr if args.json else sys.stdout)
+    with training_runtime(config.device) as runtime:
+        with runtime.main_first():  # rank 0 extracts the labels and builds the caches, the others read them
+            data, _ = _affordance_data(args.recordings, config.model.image_size, config.val_fraction,
+                                       config.data_fraction, config.seed)
+        texts = texts_to_embed(data)
+        embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
+        best = train(data, embeddings, out, config, DEFAULT_MODEL, log=sys.stderr if args.json else sys.stdout,
+                     runtime=runtime)
+    if not runtime.is_main:
+        return None  # rank 0 reports the run
     return {"checkpoint": out, "train_samples": len(data.train), "val_samples": len(data.val), "best": best}
 
 
@@ -114,23 +105,7 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--recordings", default="recordings")
     p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
-    p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
-    p.add_argument("--minutes", type=float, help="wall-clock budget: no epoch starts that would end past it")
-    p.add_argument("--data-fraction", type=float, default=TrainConfig.data_fraction,
-                   help="share of training windows to use")
-    p.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
-                   help="windows starting in this last share of each recording validate")
-    p.add_argument("--size", type=int, default=AffordanceConfig.image_size, help="input image size (multiple of 32)")
-    p.add_argument("--width", type=int, default=AffordanceConfig.width, help="channels of the first encoder stage")
-    p.add_argument("--batch", type=int, default=TrainConfig.batch_size)
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
-    p.add_argument("--depth-head", choices=DEPTH_HEADS, default=AffordanceConfig.depth_head,
-                   help="pixel: the depth is learnt as a function of the object's pixel (the camera is fixed); "
-                        "reference: an MLP on the bottleneck and the language (the HULC++ paper's)")
-    p.add_argument("--counterfactual-weight", type=float, default=TrainConfig.counterfactual_weight,
-                   help="weight of the counterfactual-instruction loss (0: off)")
-    p.add_argument("--colour-swap", type=float, default=TrainConfig.colour_swap,
-                   help="share of training samples shown with red and blue exchanged, image and words (0: off)")
+    add_arguments(p, TrainConfig, AffordanceConfig)  # the settings' flags, defaults and help (affordance/config.py)
     p = add("evaluate", "a trained model's validation errors and language check (affordance)", _evaluate)
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")

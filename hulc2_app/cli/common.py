@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 from collections.abc import Callable
 from typing import Any
 
@@ -30,8 +29,9 @@ def open_store(recordings: str):
     """The annotation database of a recordings folder; StoreError if it is unreadable (handlers that open
     it wear @store_errors_as_usage)."""
     from hulc2_app.annotate.store import AnnotationStore
+    from hulc2_app.config import FOLDERS
 
-    return AnnotationStore(os.path.join(recordings, "annotations.sqlite3"))
+    return AnnotationStore(FOLDERS.database_path(recordings))
 
 
 def store_errors_as_usage(handler: Handler) -> Handler:

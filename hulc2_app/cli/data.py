@@ -8,6 +8,7 @@ import os
 import sys
 
 from hulc2_app.cli.common import AddCommand, UsageError, open_store, store_errors_as_usage
+from hulc2_app.config import DATA, FOLDERS
 
 
 def _collect(args: argparse.Namespace) -> dict:
@@ -74,12 +75,21 @@ def _annotate(args: argparse.Namespace) -> dict:
 def _cache(args: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
-    from hulc2_app.record.cache import CacheConfig, build_cache
+    from hulc2_app.record.cache import CacheConfig, CacheError, build_cache, prune_caches
     from hulc2_app.record.recorder import RecordingError
     from hulc2_app.record.schemas import FINAL_SUFFIX
 
     if not os.path.isdir(args.recordings):
         raise UsageError(f"no recordings folder at {args.recordings}")
+    root = FOLDERS.cache_root(args.recordings)
+    if args.action == "prune":
+        report = prune_caches(args.recordings, root, dry_run=args.dry_run)
+        if not args.json:  # one line per folder; the lists are for --json
+            for line in report.describe():
+                print(line, file=sys.stderr)
+        return report.to_dict()
+    if args.dry_run:
+        raise UsageError("--dry-run is for cache prune; cache build always builds")
     try:
         config = CacheConfig(args.static_size, args.gripper_size)
     except ValueError as exc:
@@ -88,9 +98,9 @@ def _cache(args: argparse.Namespace) -> dict:
     built, skipped = [], []
     for name in tqdm(paths, desc="cache", unit="recording", file=sys.stderr, disable=args.quiet):
         try:
-            cached = build_cache(os.path.join(args.recordings, name), os.path.join(args.recordings, ".cache"), config)
+            cached = build_cache(os.path.join(args.recordings, name), root, config)
             built.append({"recording": name, "frames": cached.frames, "folder": str(cached.folder)})
-        except (RecordingError, OSError) as exc:  # one bad file: the rest are still built
+        except (RecordingError, CacheError, OSError) as exc:  # one bad file: the rest are still built
             skipped.append({"recording": name, "problem": str(exc)})
     return {"built": built, "skipped": skipped}
 
@@ -107,7 +117,7 @@ def _labels(args: argparse.Namespace) -> dict:
     store = open_store(args.recordings)
     scan(args.recordings, store)
     labels = extract_all(args.recordings, store, args.horizon)
-    out = args.out or os.path.join(args.recordings, "affordance_labels.npz")
+    out = str(args.out or FOLDERS.labels_path(args.recordings))
     labels.save(out)
     return {"saved": out, **labels.stats()}
 
@@ -115,9 +125,9 @@ def _labels(args: argparse.Namespace) -> dict:
 def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
     p = add("collect", "scripted play recorded to MCAP by parallel workers (one file per worker)", _collect)
-    p.add_argument("--minutes", type=float, default=10.0, help="simulated minutes in total")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default="recordings")
+    p.add_argument("--minutes", type=float, default=DATA.collect_minutes, help="simulated minutes in total")
+    p.add_argument("--workers", type=int, default=DATA.collect_workers)
+    p.add_argument("--out", default=FOLDERS.recordings)
     p.add_argument("--seed", type=int, default=0)
     p = add("info", "summary of a recording (frames, duration, channels, damaged or not)", _info)
     p.add_argument("path")
@@ -125,18 +135,19 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("path")
     p = add("annotate", "language annotations: auto-annotate, coverage statistics, export", _annotate)
     p.add_argument("action", choices=("auto", "stats", "export"))
-    p.add_argument("--recordings", default="recordings")
-    p.add_argument("--fraction", type=float, default=0.01, help="annotated windows per frame (CALVIN: 0.01)")
+    p.add_argument("--recordings", default=FOLDERS.recordings)
+    p.add_argument("--fraction", type=float, default=DATA.annotate_fraction, help="annotated windows per frame (CALVIN: 0.01)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--format", choices=("calvin", "json"), default="calvin")
     p.add_argument("--out", help="export file (.npy for calvin, .json for json)")
     p = add("labels", "affordance labels: where the gripper closed, for the annotated frames before it", _labels)
     p.add_argument("action", choices=("extract",))
-    p.add_argument("--recordings", default="recordings")
-    p.add_argument("--horizon", type=int, default=30, help="frames labelled before each interaction (2 s)")
-    p.add_argument("--out", help="output .npz (default: <recordings>/affordance_labels.npz)")
-    p = add("cache", "build the training cache (numpy memmaps) of every recording", _cache)
-    p.add_argument("action", choices=("build",))
-    p.add_argument("--recordings", default="recordings")
-    p.add_argument("--static-size", type=int, default=128)
-    p.add_argument("--gripper-size", type=int, default=84)
+    p.add_argument("--recordings", default=FOLDERS.recordings)
+    p.add_argument("--horizon", type=int, default=DATA.label_horizon, help="frames labelled before each interaction (2 s)")
+    p.add_argument("--out", help=f"output .npz (default: <recordings>/{FOLDERS.labels})")
+    p = add("cache", "build the training cache (numpy memmaps) of every recording, or prune stale caches", _cache)
+    p.add_argument("action", choices=("build", "prune"))
+    p.add_argument("--recordings", default=FOLDERS.recordings)
+    p.add_argument("--dry-run", action="store_true", help="prune: say what would be removed, remove nothing")
+    p.add_argument("--static-size", type=int, default=DATA.cache_static_size)
+    p.add_argument("--gripper-size", type=int, default=DATA.cache_gripper_size)

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from hulc2_app.cli.common import AddCommand, UsageError
+from hulc2_app.config import FOLDERS
 
 
 def _serve(args: argparse.Namespace) -> dict | None:
@@ -62,8 +63,8 @@ def _is_loopback(host: str) -> bool:
 def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
     p = add("serve", "start the browser app (default)", _serve)
-    p.add_argument("--recordings", default="recordings", help="recordings folder (unfinished ones are recovered)")
-    p.add_argument("--models", default="models", help="training runs folder (the Train and Affordance tabs)")
+    p.add_argument("--recordings", default=FOLDERS.recordings, help="recordings folder (unfinished ones are recovered)")
+    p.add_argument("--models", default=FOLDERS.models, help="training runs folder (the Train and Affordance tabs)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (IPv4 or IPv6, e.g. ::1)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--token", help="the access token the URL carries (default: a new one each launch; "

@@ -39,6 +39,7 @@ def _expert(args: argparse.Namespace) -> dict:
     per_task = {
         name: {"success": sum(r.success for r in runs), "trials": len(runs),
                "rate": sum(r.success for r in runs) / len(runs),
+               "failures": sorted({r.reason for r in runs if r.reason}),
                "errors": sorted({r.error for r in runs if r.error})}
         for name, runs in results.items()
     }

@@ -16,6 +16,7 @@ from PIL import Image
 from hulc2_app.record import schemas
 from hulc2_app.record.recorder import RecordingError, frame_at, frame_time_ns
 from hulc2_app.record.salvage import MAGIC, Damage, walk_file
+from hulc2_app.sim.observation import Frame
 
 
 @dataclass
@@ -202,7 +203,7 @@ class Recording:
     def _frame_of(self, log_time: int) -> int:
         return self._index(frame_at(self.start_ns, log_time, self.control_hz))
 
-    def iter_frames(self, start: int = 0, stop: int | None = None, images: bool = True) -> Iterator[dict]:
+    def iter_frames(self, start: int = 0, stop: int | None = None, images: bool = True) -> Iterator[Frame]:
         """Frames start..stop-1 in order, each a dict like an observation plus rel, abs and source."""
         stop = len(self) if stop is None else stop
         if not (0 <= start <= stop <= len(self)):
@@ -223,7 +224,7 @@ class Recording:
                 f"`hulc2-app recover {self.path}` to keep every readable second of it"
             ) from exc
 
-    def _frames(self, topics: list[str], start: int, stop: int) -> Iterator[dict]:
+    def _frames(self, topics: list[str], start: int, stop: int) -> Iterator[Frame]:
         current: dict | None = None
         for _, channel, message in self._reader.iter_messages(
             topics=topics, starting_at=self._time(start), ending_before=self._time(stop - 1) + 1,
@@ -238,7 +239,7 @@ class Recording:
         if current is not None:
             yield current
 
-    def frame(self, index: int, images: bool = True) -> dict:
+    def frame(self, index: int, images: bool = True) -> Frame:
         """One frame by index (0-based)."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} is outside this recording's 0..{len(self) - 1}")
@@ -263,7 +264,7 @@ class Recording:
         self.close()
 
 
-def _decode_into(frame: dict, topic: str, data: bytes) -> None:
+def _decode_into(frame: Frame, topic: str, data: bytes) -> None:
     if topic in (schemas.STATIC_IMAGE, schemas.GRIPPER_IMAGE):
         image = schemas.CompressedImage()
         image.ParseFromString(data)

@@ -27,6 +27,7 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.record import schemas
 from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, SCENE_OBS_NAMES, STATE_SPEC
+from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import mat_to_quat
 
 SOURCES = ("teleop", "scripted", "agent")
@@ -165,7 +166,7 @@ class Recorder:
     def _json(self, topic: str, log_time: int, message: dict) -> None:
         self._add(topic, log_time, json.dumps(message, separators=(",", ":")).encode())
 
-    def write(self, obs: dict, rel: np.ndarray, abs_: np.ndarray, calibrations: dict[str, CameraCalibration],
+    def write(self, obs: Observation, rel: np.ndarray, abs_: np.ndarray, calibrations: dict[str, CameraCalibration],
               tcp: tuple[np.ndarray, np.ndarray]) -> int:
         """Record one frame: the observation, the action taken from it, and the cameras' and TCP's poses.
 

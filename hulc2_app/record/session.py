@@ -11,6 +11,7 @@ import numpy as np
 
 from hulc2_app.record.recorder import RecordConfig, Recorder
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
+from hulc2_app.sim.observation import Observation
 
 
 class EnvRecording:
@@ -21,20 +22,20 @@ class EnvRecording:
         self.env = env
         self.recorder = Recorder(directory, source=source, scene_hash=env.scene_hash, control_hz=env.config.control_hz,
                                  calibrations=env.camera_calibrations(), seed=seed, name=name, config=config)
-        self._obs: dict | None = None
+        self._obs: Observation | None = None
         self._calibrations = None
         self._tcp = None
 
-    def start(self, obs: dict) -> None:
+    def start(self, obs: Observation) -> None:
         """The observation the first recorded action will be taken from."""
         self._remember(obs)
 
-    def _remember(self, obs: dict) -> None:
+    def _remember(self, obs: Observation) -> None:
         self._obs = obs
         self._calibrations = self.env.camera_calibrations()
         self._tcp = self.env.tcp_pose()
 
-    def step(self, action: np.ndarray, obs: dict, info: StepInfo) -> None:
+    def step(self, action: np.ndarray, obs: Observation, info: StepInfo) -> None:
         """Record the frame the action was taken from; obs (after the action) becomes the next one."""
         if self._obs is None:
             raise RuntimeError("call start(observation) before recording steps")

@@ -19,6 +19,7 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.sim.cameras import CameraCalibration, CameraRenderer, calibration
 from hulc2_app.sim.controller import HOME_ARM_Q, IKController
+from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import (
     euler_to_mat,
     mat_to_euler,
@@ -144,7 +145,7 @@ class PlayTableEnv:
         self._apply_lamps()
 
     def reset(self, seed: int | None = None, state: np.ndarray | None = None,
-              scene: layout.SceneLayout | None = None) -> dict:
+              scene: layout.SceneLayout | None = None) -> Observation:
         """Start from a saved state, a given layout, or a random layout drawn from seed."""
         if state is not None:
             self.set_state(state)
@@ -274,9 +275,9 @@ class PlayTableEnv:
         self.model.geom_matid[self._lamp_geoms] = self._lamp_mats[np.arange(3), on.astype(int)]
 
     # ----------------------------------------------------------------- observations
-    def observe(self) -> dict:
+    def observe(self) -> Observation:
         """Observation dict: camera images (if rendering), robot_obs, scene_obs and the state."""
-        obs = {"robot_obs": self.robot_obs(), "scene_obs": self.scene_obs(), "state": self.get_state()}
+        obs = Observation(robot_obs=self.robot_obs(), scene_obs=self.scene_obs(), state=self.get_state())
         if self._renderer is not None:
             started = time.perf_counter()
             (rgb_s, depth_s), (rgb_g, depth_g) = self._renderer.render(self.data)

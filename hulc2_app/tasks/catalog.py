@@ -1,7 +1,7 @@
 """The task catalog: every task as data (category, preconditions, effects, language templates).
 
-Preconditions and effects are small tuples interpreted by tasks/symbolic.py, so the chain sampler,
-the play generator and the planner all read the same facts. Each task has training paraphrases and
+Preconditions and effects are typed facts (tasks/facts.py) interpreted by tasks/symbolic.py, so the
+chain sampler, the play generator and the planner all read the same facts. Each task has training paraphrases and
 at least one held-out evaluation paraphrase that training never sees.
 """
 
@@ -10,8 +10,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hulc2_app.sim.layout import BLOCKS, LIGHTS, SURFACES
-
-Req = tuple  # ("drawer_open", True), ("at", "red", "table"), ...
+from hulc2_app.tasks.facts import (
+    At,
+    Clear,
+    DrawerOpen,
+    Effect,
+    HandFree,
+    Hold,
+    Holding,
+    LightOn,
+    Moved,
+    Precondition,
+    PushRoom,
+    Put,
+    SliderLeft,
+    Stack,
+    StackBase,
+    Stacked,
+    SurfaceFree,
+    Unstack,
+)
 
 
 @dataclass(frozen=True)
@@ -22,8 +40,8 @@ class Task:
     category: str
     kind: str  # which oracle predicate and which skill
     params: tuple[tuple[str, object], ...]
-    requires: tuple[Req, ...]
-    effects: tuple[Req, ...]
+    requires: tuple[Precondition, ...]
+    effects: tuple[Effect, ...]
     train: tuple[str, ...]
     eval: tuple[str, ...]
 
@@ -53,16 +71,16 @@ _SURFACE_ALT = {
 
 def _lift(block: str, surface: str) -> Task:
     where = _SURFACE_WORDS[surface][0]
-    requires = [("hand_free",), ("at", block, surface), ("clear", block)]
+    requires: list[Precondition] = [HandFree(), At(block, surface), Clear(block)]
     if surface == "drawer":
-        requires.append(("drawer_open", True))
+        requires.append(DrawerOpen(True))
     return Task(
         name=f"lift_{block}_block_{surface}",
         category="lift",
         kind="lift",
         params=(("block", block), ("surface", surface)),
         requires=tuple(requires),
-        effects=(("hold", block),),
+        effects=(Hold(block),),
         train=(
             f"lift the {block} block {_SURFACE_ALT[surface]}",
             f"pick up the {block} block {where}",
@@ -74,9 +92,9 @@ def _lift(block: str, surface: str) -> Task:
 
 def _place(surface: str) -> Task:
     into = _SURFACE_WORDS[surface][1]
-    requires = [("holding",), ("surface_free", surface)]
+    requires: list[Precondition] = [Holding(), SurfaceFree(surface)]
     if surface == "drawer":
-        requires.append(("drawer_open", True))
+        requires.append(DrawerOpen(True))
     verb = "put" if surface != "drawer_top" else "set"
     return Task(
         name=f"place_in_{surface}",
@@ -84,7 +102,7 @@ def _place(surface: str) -> Task:
         kind="place",
         params=(("surface", surface),),
         requires=tuple(requires),
-        effects=(("put", surface),),
+        effects=(Put(surface),),
         train=(
             f"place the block {into}",
             f"{verb} the grasped block {into}",
@@ -97,19 +115,19 @@ def _place(surface: str) -> Task:
 def _catalog() -> tuple[Task, ...]:
     tasks: list[Task] = [
         Task("open_drawer", "drawer", "drawer", (("opening", True),),
-             (("hand_free",), ("drawer_open", False)), (("drawer_open", True),),
+             (HandFree(), DrawerOpen(False)), (DrawerOpen(True),),
              ("open the drawer", "pull the drawer open", "pull the handle to open the drawer"),
              ("slide the drawer out",)),
         Task("close_drawer", "drawer", "drawer", (("opening", False),),
-             (("hand_free",), ("drawer_open", True)), (("drawer_open", False),),
+             (HandFree(), DrawerOpen(True)), (DrawerOpen(False),),
              ("close the drawer", "push the drawer shut", "push the handle to close the drawer"),
              ("slide the drawer back in",)),
         Task("move_slider_left", "slider", "slider", (("direction", 1),),
-             (("hand_free",), ("slider_left", False)), (("slider_left", True),),
+             (HandFree(), SliderLeft(False)), (SliderLeft(True),),
              ("move the sliding door to the left", "slide the door to the left", "push the sliding door left"),
              ("shift the door of the cabinet leftwards",)),
         Task("move_slider_right", "slider", "slider", (("direction", -1),),
-             (("hand_free",), ("slider_left", True)), (("slider_left", False),),
+             (HandFree(), SliderLeft(True)), (SliderLeft(False),),
              ("move the sliding door to the right", "slide the door to the right", "push the sliding door right"),
              ("shift the door of the cabinet rightwards",)),
     ]
@@ -118,7 +136,7 @@ def _catalog() -> tuple[Task, ...]:
             state = "on" if on else "off"
             tasks.append(Task(
                 f"turn_{state}_{color}_light", "light", "light", (("color", color), ("on", on)),
-                (("hand_free",), ("light", color, not on)), (("light", color, on),),
+                (HandFree(), LightOn(color, not on)), (LightOn(color, on),),
                 (f"turn {state} the {color} light", f"press the {color} button to switch the {color} light {state}",
                  f"switch {state} the {color} lamp"),
                 (f"make the {color} light go {state}" if not on else f"light up the {color} lamp",),
@@ -130,14 +148,14 @@ def _catalog() -> tuple[Task, ...]:
         tasks.append(_place(surface))
     tasks.append(Task(
         "stack_block", "stack", "stack", (),
-        (("holding",), ("stack_base",)), (("stack",),),
+        (Holding(), StackBase()), (Stack(),),
         ("stack the block on top of another block", "put the grasped block on the other block",
          "place the block on top of a block"),
         ("build a tower with the block you hold",),
     ))
     tasks.append(Task(
         "unstack_block", "stack", "unstack", (),
-        (("hand_free",), ("stacked",)), (("unstack",),),
+        (HandFree(), Stacked()), (Unstack(),),
         ("take the top block off the stack", "unstack the blocks", "remove the block from the stack"),
         ("separate the stacked blocks",),
     ))
@@ -145,17 +163,16 @@ def _catalog() -> tuple[Task, ...]:
         for direction, side in ((1, "left"), (-1, "right")):
             tasks.append(Task(
                 f"rotate_{block}_block_{side}", "rotate", "rotate", (("block", block), ("direction", direction)),
-                (("hand_free",), ("at", block, "table"), ("clear", block)),
-                (("moved", block),),
+                (HandFree(), At(block, "table"), Clear(block)),
+                (Moved(block),),
                 (f"rotate the {block} block to the {side}", f"turn the {block} block {side}",
                  f"take the {block} block and rotate it to the {side}"),
                 (f"twist the {block} block towards the {side}",),
             ))
             tasks.append(Task(
                 f"push_{block}_block_{side}", "push", "push", (("block", block), ("direction", direction)),
-                (("hand_free",), ("at", block, "table"), ("clear", block),
-                 ("room", block, direction)),
-                (("moved", block),),
+                (HandFree(), At(block, "table"), Clear(block), PushRoom(block, direction)),
+                (Moved(block),),
                 (f"push the {block} block to the {side}", f"slide the {block} block {side}",
                  f"nudge the {block} block towards the {side}"),
                 (f"shove the {block} block over to the {side}",),

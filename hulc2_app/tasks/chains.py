@@ -1,23 +1,27 @@
 """CALVIN-style chains: 5 tasks from distinct categories whose preconditions hold step by step.
 
 Initial states are seeded layouts; the chain is planned on the symbolic state (tasks' effects), so
-sampling needs no simulation. Running a chain stops at the first subtask the oracle rejects.
+sampling needs no simulation. Running a chain gives any agent each subtask's instruction in turn and
+stops at the first subtask the oracle does not see done within its step budget (CALVIN's protocol).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 import numpy as np
 
+from hulc2_app.agent.expert import ExpertAgent
+from hulc2_app.agent.protocol import Agent
+from hulc2_app.agent.rollout import RolloutResult, rollout
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
-from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, get_task
-from hulc2_app.tasks.expert import TaskRun, run_task
+from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task, get_task
 from hulc2_app.tasks.symbolic import SymbolicState, apply_effects, satisfied, symbolic_from_layout
 
 CHAIN_LENGTH = 5
+SUBTASK_STEPS = 240  # step budget per subtask: 16 s at 15 Hz (CALVIN gives 360 steps at 30 Hz, 12 s)
 
 
 @dataclass
@@ -28,18 +32,29 @@ class Chain:
     tasks: list[str]
 
 
+def choose_task(rng: np.random.Generator, state: SymbolicState,
+                exclude_categories: Collection[str] = ()) -> Task | None:
+    """A random task whose preconditions hold: a category uniformly, then a task in it (None: nothing).
+
+    Category first, so that categories with many tasks (lift: 15) do not dominate; play and chains both
+    draw their next task here.
+    """
+    options = [t for t in CATALOG if t.category not in exclude_categories and satisfied(state, t.requires)]
+    if not options:
+        return None
+    categories = [c for c in CATEGORIES if any(t.category == c for t in options)]
+    category = categories[int(rng.integers(len(categories)))]
+    in_category = [t for t in options if t.category == category]
+    return in_category[int(rng.integers(len(in_category)))]
+
+
 def _extend(rng: np.random.Generator, state: SymbolicState, length: int) -> list[str] | None:
     chain: list[str] = []
     used: set[str] = set()
     for _ in range(length):
-        options = [t for t in CATALOG if t.category not in used and satisfied(state, t.requires)]
-        if not options:
+        task = choose_task(rng, state, used)
+        if task is None:
             return None
-        # Category first, then a task in it, so that categories with many tasks don't dominate.
-        categories = [c for c in CATEGORIES if any(t.category == c for t in options)]
-        category = categories[int(rng.integers(len(categories)))]
-        in_category = [t for t in options if t.category == category]
-        task = in_category[int(rng.integers(len(in_category)))]
         chain.append(task.name)
         used.add(task.category)
         state = apply_effects(state, task.effects)
@@ -60,27 +75,32 @@ def sample_chains(count: int, seed: int, length: int = CHAIN_LENGTH) -> list[Cha
 
 @dataclass
 class ChainResult:
+    """A chain's tasks and the rollouts of those attempted (the last one failed unless all succeeded)."""
+
     tasks: list[str]
-    runs: list[TaskRun]
+    runs: list[RolloutResult]
 
     @property
     def completed(self) -> int:
-        return sum(1 for _ in _while_success(self.runs))
+        """Subtasks done in a row from the start."""
+        return next((i for i, run in enumerate(self.runs) if not run.success), len(self.runs))
 
 
-def _while_success(runs: list[TaskRun]):
-    for run in runs:
-        if not run.success:
-            return
-        yield run
+def instruction_for(task: Task, held_out: bool = False) -> str:
+    """The catalog paraphrase a subtask is given in: the first training one, or the held-out evaluation one."""
+    return task.eval[0] if held_out else task.train[0]
 
 
-def run_chain(env: PlayTableEnv, chain: Chain, max_steps: int = 240) -> ChainResult:
-    """Reset to the chain's layout and execute its tasks with the scripted expert until one fails."""
+def run_chain(env: PlayTableEnv, chain: Chain, agent: Agent | None = None, max_steps: int = SUBTASK_STEPS,
+              held_out: bool = False) -> ChainResult:
+    """Reset to the chain's layout and give the agent (default: the scripted expert) its subtasks in turn
+    until one fails."""
+    agent = ExpertAgent(env) if agent is None else agent
     env.reset(scene=chain.scene)
-    runs: list[TaskRun] = []
+    runs: list[RolloutResult] = []
     for name in chain.tasks:
-        run = run_task(env, get_task(name), max_steps=max_steps)
+        task = get_task(name)
+        run = rollout(env, agent, task, instruction_for(task, held_out), max_steps)
         runs.append(run)
         if not run.success:
             break
@@ -94,11 +114,12 @@ def success_rates(results: list[ChainResult], length: int = CHAIN_LENGTH) -> tup
     return rates, float(done.mean()) if len(done) else 0.0
 
 
-def run_chains(env: PlayTableEnv, chains: list[Chain],
+def run_chains(env: PlayTableEnv, chains: list[Chain], agent: Agent | None = None, held_out: bool = False,
                progress: Callable[[ChainResult], None] | None = None) -> list[ChainResult]:
+    """Run every chain with the same agent (default: the scripted expert); progress gets each result."""
     results = []
     for chain in chains:
-        result = run_chain(env, chain)
+        result = run_chain(env, chain, agent, held_out=held_out)
         results.append(result)
         if progress is not None:
             progress(result)

@@ -12,13 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hulc2_app.agent.rollout import StepHook
 from hulc2_app.config import PlayConfig
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks import skills
-from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task
-from hulc2_app.tasks.expert import StepHook, run_task
-from hulc2_app.tasks.symbolic import SymbolicState, satisfied, snapshot, symbolic
+from hulc2_app.tasks.chains import choose_task
+from hulc2_app.tasks.expert import run_task
+from hulc2_app.tasks.symbolic import SymbolicState, snapshot, symbolic
 from hulc2_app.tasks.waypoints import follow
 
 
@@ -60,17 +61,6 @@ class PlayReport:
         }
 
 
-def choose_task(rng: np.random.Generator, state: SymbolicState) -> Task | None:
-    """A random task whose preconditions hold: a category uniformly, then a task in it."""
-    options = [t for t in CATALOG if satisfied(state, t.requires)]
-    if not options:
-        return None
-    categories = [c for c in CATEGORIES if any(t.category == c for t in options)]
-    category = categories[int(rng.integers(len(categories)))]
-    in_category = [t for t in options if t.category == category]
-    return in_category[int(rng.integers(len(in_category)))]
-
-
 def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig = PlayConfig(),
                   on_step: StepHook | None = None, on_event: Callable[[PlayEvent], None] | None = None,
                   on_reset: Callable[[dict], None] | None = None) -> PlayReport:
@@ -97,8 +87,10 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
             _loose_motion(env, rng, state, task is None, steps - report.steps, count)
             continue
         start = report.steps
+        # Play is data, not evaluation: the skill goes on past success (release, rise) so the next
+        # task starts from rest, as a teleoperator would; the event still says whether it was done.
         run = run_task(env, task, config.waypoint_noise, rng,
-                       max_steps=min(config.max_task_steps, steps - report.steps), on_step=count)
+                       max_steps=min(config.max_task_steps, steps - report.steps), on_step=count, finish=True)
         event = PlayEvent(task.name, start, report.steps, bool(run.success))
         report.events.append(event)
         if on_event is not None:
@@ -113,8 +105,7 @@ def _loose_motion(env: PlayTableEnv, rng: np.random.Generator, state: SymbolicSt
                   budget: int, count: StepHook) -> None:
     """Idle wandering; when nothing is feasible with a block in hand, set it down on the table."""
     if stuck and state.held is not None:
-        spot = skills.free_spot(env, "table", state.held, rng)
-        waypoints = skills.put_down(env, state.held, spot[:2], spot[2], skills.unwrap_yaw(0.0))
+        waypoints = skills.set_down(env, state.held, rng)
     else:
         waypoints = skills.idle(env, rng)
     for n, action in enumerate(follow(env, waypoints)):

@@ -6,7 +6,9 @@ resets. Noise (play) jitters the waypoints a few millimetres; it never moves a g
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import itertools
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,14 +16,40 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.rotations import wrap_angle, yaw_of
-from hulc2_app.tasks.symbolic import snapshot, symbolic
+from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.symbolic import snapshot, stack_base, stack_top, symbolic
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, YAW_PREFERRED, Waypoint, unwrap_yaw
 
 SAFE_Z = 0.22  # transit height: a held block clears the door knob and the cabinet
 OPEN, CLOSED = 1.0, -1.0
 
+# A task kind's skill: called with the env, the task's params as keywords, then noise and rng.
+Skill = Callable[..., Iterator[Waypoint]]
+
+
+@dataclass(frozen=True)
+class RegisteredSkill:
+    """A task kind's entry in SKILLS."""
+
+    function: Skill
+    holding: bool  # it works on the block in the hand (place, stack); any other skill needs a free hand
+
+
+SKILLS: dict[str, RegisteredSkill] = {}
+
+
 class SkillError(Hulc2Error, RuntimeError):
     """The skill cannot run in this state (its task's preconditions do not hold)."""
+
+
+def skill(kind: str, holding: bool = False) -> Callable[[Skill], Skill]:
+    """Register the decorated function as the skill of a task kind (its keywords are the kind's params)."""
+
+    def register(function: Skill) -> Skill:
+        SKILLS[kind] = RegisteredSkill(function, holding)
+        return function
+
+    return register
 
 
 def _hand_yaw(env: PlayTableEnv) -> float:
@@ -41,11 +69,16 @@ def _jitter(rng: np.random.Generator | None, scale: float) -> np.ndarray:
     return np.append(rng.normal(0.0, scale, 2), 0.0)
 
 
-def rise(env: PlayTableEnv, gripper: float) -> Iterator[Waypoint]:
-    """Straight up to the safe height from wherever the TCP is."""
+def rise(env: PlayTableEnv) -> Iterator[Waypoint]:
+    """Straight up to the safe height from wherever the TCP is, the gripper kept as it is.
+
+    A task may end the moment the oracle sees it done (rollouts), with the open hand still around the
+    block it let go of: closing it there would grasp or knock that block, so skills change the gripper
+    only up here.
+    """
     tcp = env.tcp_pose()[0]
     if tcp[2] < SAFE_Z - 0.03:
-        yield Waypoint([tcp[0], tcp[1], SAFE_Z], _clamp_yaw(_hand_yaw(env)), gripper, tolerance=0.03)
+        yield Waypoint([tcp[0], tcp[1], SAFE_Z], _clamp_yaw(_hand_yaw(env)), env.gripper_command, tolerance=0.03)
 
 
 def _clamp_yaw(yaw: float) -> float:
@@ -55,7 +88,7 @@ def _clamp_yaw(yaw: float) -> float:
 def pick(env: PlayTableEnv, block: str, noise: float = 0.0, rng: np.random.Generator | None = None,
          lift: float = 0.12, yaw: float | None = None) -> Iterator[Waypoint]:
     """Grasp a block across its 4 cm side and lift it."""
-    yield from rise(env, OPEN)
+    yield from rise(env)
     pos, rot = env.block_pose(block)
     grasp_yaw = _grasp_yaws(yaw_of(rot))[0] if yaw is None else yaw
     above = pos + _jitter(rng, noise)
@@ -66,6 +99,13 @@ def pick(env: PlayTableEnv, block: str, noise: float = 0.0, rng: np.random.Gener
     yield Waypoint([pos[0], pos[1], pos[2] - 0.004], grasp_yaw, OPEN, tolerance=0.006, speed=0.35)
     yield Waypoint([pos[0], pos[1], pos[2] - 0.004], grasp_yaw, CLOSED, wait=7)
     yield Waypoint([pos[0], pos[1], pos[2] + lift], grasp_yaw, CLOSED, tolerance=0.015, speed=0.4)
+
+
+@skill("lift")
+def lift_block(env: PlayTableEnv, block: str, surface: str, noise: float = 0.0,
+         rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
+    """Pick the block up from where it rests; higher from the shelf, whose oracle asks for more."""
+    return pick(env, block, noise, rng, lift=0.14 if surface == "slider" else 0.12)
 
 
 def held_block(env: PlayTableEnv) -> str:
@@ -101,10 +141,17 @@ def put_down(env: PlayTableEnv, block: str, target_xy: np.ndarray, support_z: fl
     yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.10], yaw, OPEN, tolerance=0.02)
 
 
+def set_down(env: PlayTableEnv, block: str, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
+    """Put the held block down on a free spot of the table (play when stuck, a skill that needs a free hand)."""
+    spot = free_spot(env, "table", block, rng)
+    yield from put_down(env, block, spot[:2], spot[2], unwrap_yaw(0.0))
+
+
+@skill("place", holding=True)
 def place(env: PlayTableEnv, surface: str, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Put the held block down on a free spot of the surface."""
     block = held_block(env)
-    yield from rise(env, CLOSED)
+    yield from rise(env)
     spot = free_spot(env, surface, block, rng)
     spot[:2] += _jitter(rng, noise)[:2]
     yaw = _hand_yaw(env)
@@ -113,33 +160,32 @@ def place(env: PlayTableEnv, surface: str, noise: float = 0.0, rng: np.random.Ge
     yield from put_down(env, block, spot[:2], spot[2], _clamp_yaw(yaw))
 
 
+@skill("stack", holding=True)
 def stack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Put the held block on top of another block that stands on the table."""
     block = held_block(env)
-    yield from rise(env, CLOSED)
-    snap = snapshot(env)
-    state = symbolic(snap)
-    bases = [b for b in layout.BLOCKS if b != block and state.location[b] == "table" and state.clear(b)]
-    if not bases:
+    yield from rise(env)
+    base = stack_base(symbolic(snapshot(env)))  # the block the task's effect names
+    if base is None:
         raise SkillError("no block on the table to stack onto")
-    base = min(bases, key=lambda b: np.linalg.norm(snap.block_pos[b][:2] - snap.tcp[:2]))
     base_pos, base_rot = env.block_pose(base)
     yaw = min(_grasp_yaws(yaw_of(base_rot)), key=lambda y: abs(wrap_angle(y - _hand_yaw(env))))
     top = base_pos[2] + layout.BLOCK_HALF[base][2]
     yield from put_down(env, block, base_pos[:2], top, yaw)
 
 
+@skill("unstack")
 def unstack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Take the top block off a stack and set it down on free table."""
-    state = symbolic(snapshot(env))
-    if not state.stacked_on:
+    top = stack_top(symbolic(snapshot(env)))  # the block the task's effect names
+    if top is None:
         raise SkillError("no stacked blocks to unstack")
-    top = next(iter(state.stacked_on))
     yield from pick(env, top, noise, rng, lift=0.10)
     spot = free_spot(env, "table", top, rng)
     yield from put_down(env, top, spot[:2], spot[2], _hand_yaw(env))
 
 
+@skill("rotate")
 def rotate(env: PlayTableEnv, block: str, direction: int, noise: float = 0.0,
            rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Grasp, lift a little, turn by 90 degrees (direction +1 = left/counter-clockwise), set down."""
@@ -158,10 +204,11 @@ def rotate(env: PlayTableEnv, block: str, direction: int, noise: float = 0.0,
     yield Waypoint([tcp[0], tcp[1], SAFE_Z - 0.05], turned, OPEN, tolerance=0.02)
 
 
+@skill("push")
 def push(env: PlayTableEnv, block: str, direction: int, noise: float = 0.0,
          rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Push a block about 13 cm along y with the closed fingers (+1 = left)."""
-    yield from rise(env, CLOSED)
+    yield from rise(env)
     pos, rot = env.block_pose(block)
     yaw_b = yaw_of(rot)
     half = layout.BLOCK_HALF[block]
@@ -176,9 +223,10 @@ def push(env: PlayTableEnv, block: str, direction: int, noise: float = 0.0,
     yield Waypoint([pos[0], end_y, 0.12], yaw, CLOSED, tolerance=0.02)
 
 
+@skill("drawer")
 def drawer(env: PlayTableEnv, opening: bool, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Hook the closed fingers behind the handle and pull it open, or push it shut from the front."""
-    yield from rise(env, CLOSED)
+    yield from rise(env)
     handle = layout.DRAWER_HANDLE.copy()
     handle[0] -= env.drawer()
     yaw = 0.0
@@ -197,9 +245,10 @@ def drawer(env: PlayTableEnv, opening: bool, noise: float = 0.0, rng: np.random.
     yield Waypoint([back, y, SAFE_Z - 0.04], yaw, CLOSED, tolerance=0.02)
 
 
+@skill("slider")
 def slider(env: PlayTableEnv, direction: int, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
     """Push the door's knob sideways (+1 = left, towards +y) with the closed fingers."""
-    yield from rise(env, CLOSED)
+    yield from rise(env)
     knob = layout.SLIDER_KNOB.copy()
     knob[1] += env.slider()
     goal = layout.SLIDER_RANGE[1] + 0.005 if direction > 0 else layout.SLIDER_RANGE[0] - 0.005
@@ -214,9 +263,13 @@ def slider(env: PlayTableEnv, direction: int, noise: float = 0.0, rng: np.random
     yield Waypoint([x, y1 - direction * 0.02, SAFE_Z - 0.04], yaw, CLOSED, tolerance=0.02)
 
 
-def press(env: PlayTableEnv, color: str, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
-    """Press a light's button with the closed fingertips, once."""
-    yield from rise(env, CLOSED)
+@skill("light")
+def press(env: PlayTableEnv, color: str, on: bool, noise: float = 0.0,
+          rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
+    """Press a light's button with the closed fingertips, once: a press toggles the light."""
+    if env.lights()[color] == on:
+        raise SkillError(f"the {color} light is already {'on' if on else 'off'}")
+    yield from rise(env)
     x, y = layout.BUTTONS[color] + _jitter(rng, noise / 2)[:2]
     yaw = 0.0
     yield Waypoint([x, y, SAFE_Z - 0.05], yaw, CLOSED, tolerance=0.02)
@@ -227,7 +280,7 @@ def press(env: PlayTableEnv, color: str, noise: float = 0.0, rng: np.random.Gene
 
 def idle(env: PlayTableEnv, rng: np.random.Generator, noise: float = 0.0) -> Iterator[Waypoint]:
     """Wander to a random free-air pose and pause: the idle motion of play."""
-    yield from rise(env, env.gripper_command)
+    yield from rise(env)
     gripper = env.gripper_command
     for _ in range(int(rng.integers(1, 3))):
         pos = rng.uniform([0.3, -0.2, 0.2], [0.55, 0.25, 0.32])
@@ -236,26 +289,19 @@ def idle(env: PlayTableEnv, rng: np.random.Generator, noise: float = 0.0) -> Ite
                        wait=int(rng.integers(0, 8)))
 
 
-def for_task(task, env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
-    """The scripted expert's waypoints for a catalog task, from the current scene."""
-    p = dict(task.params)
-    kind = task.kind
-    if kind == "lift":
-        return pick(env, p["block"], noise, rng, lift=0.14 if p["surface"] == "slider" else 0.12)
-    if kind == "place":
-        return place(env, p["surface"], noise, rng)
-    if kind == "stack":
-        return stack(env, noise, rng)
-    if kind == "unstack":
-        return unstack(env, noise, rng)
-    if kind == "rotate":
-        return rotate(env, p["block"], p["direction"], noise, rng)
-    if kind == "push":
-        return push(env, p["block"], p["direction"], noise, rng)
-    if kind == "drawer":
-        return drawer(env, p["opening"], noise, rng)
-    if kind == "slider":
-        return slider(env, p["direction"], noise, rng)
-    if kind == "light":
-        return press(env, p["color"], noise, rng)
-    raise SkillError(f"no scripted skill for task kind {kind!r}")
+def for_task(task: Task, env: PlayTableEnv, noise: float = 0.0,
+             rng: np.random.Generator | None = None) -> Iterator[Waypoint]:
+    """The scripted expert's waypoints for a catalog task, from the current scene.
+
+    A block still in the hand when the skill needs a free one (a rollout ended as soon as an unstacked
+    block came free) is set down on the table first.
+    """
+    try:
+        entry = SKILLS[task.kind]
+    except KeyError:
+        raise SkillError(f"no scripted skill for task kind {task.kind!r}") from None
+    waypoints = entry.function(env, **dict(task.params), noise=noise, rng=rng)
+    held = snapshot(env).held()
+    if held is not None and not entry.holding:
+        return itertools.chain(set_down(env, held, rng), waypoints)
+    return waypoints

@@ -7,6 +7,7 @@ import numpy as np
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim import layout
 from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.facts import At, DrawerOpen, Holding, LightOn, SliderLeft, StackBase, Stacked
 from hulc2_app.tasks.symbolic import satisfied, symbolic_from_layout
 
 
@@ -18,24 +19,24 @@ def _pins(task: Task, rng: np.random.Generator) -> dict:
     """Sampler constraints that make the task's preconditions likely (they are then checked)."""
     pins: dict = {}
     placements: dict[str, str] = {}
-    for req in task.requires:
-        key, *args = req
-        if key == "drawer_open":
-            pins["drawer_open"] = args[0]
-        elif key == "slider_left":
-            pins["slider_left"] = args[0]
-        elif key == "light":
-            pins["lights"] = {c: bool(rng.random() < 0.5) for c in layout.LIGHTS} | {args[0]: args[1]}
-        elif key == "at":
-            placements[args[0]] = args[1]
-        elif key == "holding":
-            pins["held"] = str(rng.choice(layout.BLOCKS))
-        elif key == "stacked":
-            top, bottom = rng.choice(layout.BLOCKS, size=2, replace=False)
-            pins["stack"] = (str(top), str(bottom))
-        elif key == "stack_base":
-            base = str(rng.choice([b for b in layout.BLOCKS if b != pins.get("held")]))
-            placements[base] = "table"
+    for fact in task.requires:
+        match fact:
+            case DrawerOpen(value):
+                pins["drawer_open"] = value
+            case SliderLeft(value):
+                pins["slider_left"] = value
+            case LightOn(color, on):
+                pins["lights"] = {c: bool(rng.random() < 0.5) for c in layout.LIGHTS} | {color: on}
+            case At(block, surface):
+                placements[block] = surface
+            case Holding():
+                pins["held"] = str(rng.choice(layout.BLOCKS))
+            case Stacked():
+                top, bottom = rng.choice(layout.BLOCKS, size=2, replace=False)
+                pins["stack"] = (str(top), str(bottom))
+            case StackBase():
+                base = str(rng.choice([b for b in layout.BLOCKS if b != pins.get("held")]))
+                placements[base] = "table"
     if task.param("surface") == "drawer":
         pins["drawer_open"] = True
     if placements:

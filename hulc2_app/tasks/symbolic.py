@@ -6,42 +6,18 @@ SymbolicState is what preconditions, the chain sampler and the planner reason ov
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from hulc2_app.config import ORACLE
 from hulc2_app.sim import layout
+from hulc2_app.sim.contacts import block_contacts
 from hulc2_app.sim.env import PlayTableEnv
-from hulc2_app.sim.scene import ROBOT_PREFIX
+from hulc2_app.tasks import facts
 
 PUSH_CLEARANCE = 0.16  # m of free table a push needs in its direction
 PUSH_WIDTH = 0.07  # half-width of the corridor a pushed block sweeps
-
-
-@functools.cache
-def _geom_labels(model_id: int, model: mujoco.MjModel) -> np.ndarray:
-    """Label per geom id: 'robot', 'pad', 'block:<b>', '<surface>', or ''."""
-    del model_id  # only the cache key
-    labels = np.full(model.ngeom, "", dtype=object)
-    for g in range(model.ngeom):
-        name = model.geom(g).name
-        body = model.body(model.geom_bodyid[g]).name
-        if body.startswith(ROBOT_PREFIX):
-            labels[g] = "pad" if name.startswith(f"{ROBOT_PREFIX}pad_") else "robot"
-        elif body.startswith("block_"):
-            labels[g] = f"block:{body[len('block_'):]}"
-        else:
-            for surface, geoms in layout.SURFACE_GEOMS.items():
-                if name in geoms:
-                    labels[g] = surface
-            if name == "floor":
-                labels[g] = "floor"
-            elif not labels[g]:
-                labels[g] = "furniture"
-    return labels
 
 
 @dataclass(frozen=True)
@@ -82,31 +58,9 @@ class Snapshot:
         return bool({"robot", "pad"} & self.touching[block])
 
 
-def fingers_in_contact(env: PlayTableEnv) -> bool:
-    """Whether a finger pad touches anything that is not the robot (a block, a handle, a button...)."""
-    labels = _geom_labels(id(env.model), env.model)
-    for g1, g2 in env.data.contact.geom[: env.data.ncon]:
-        l1, l2 = labels[g1], labels[g2]
-        if (l1 == "pad" and l2 not in ("pad", "robot")) or (l2 == "pad" and l1 not in ("pad", "robot")):
-            return True
-    return False
-
-
 def snapshot(env: PlayTableEnv) -> Snapshot:
     """Read a Snapshot off the environment's current MuJoCo state."""
-    model, data = env.model, env.data
-    labels = _geom_labels(id(model), model)
-    touching: dict[str, set[str]] = {b: set() for b in layout.BLOCKS}
-    pads = dict.fromkeys(layout.BLOCKS, 0)
-    geoms = data.contact.geom[: data.ncon]
-    for g1, g2 in geoms:
-        l1, l2 = labels[g1], labels[g2]
-        for a, b in ((l1, l2), (l2, l1)):
-            if a.startswith("block:"):
-                block = a[len("block:"):]
-                touching[block].add(b)
-                if b == "pad":
-                    pads[block] += 1
+    touching, pads = block_contacts(env)
     poses = {b: env.block_pose(b) for b in layout.BLOCKS}
     return Snapshot(
         drawer=env.drawer(),
@@ -115,7 +69,7 @@ def snapshot(env: PlayTableEnv) -> Snapshot:
         block_pos={b: p for b, (p, _) in poses.items()},
         block_rot={b: r for b, (_, r) in poses.items()},
         block_speed={b: env.block_speed(b) for b in layout.BLOCKS},
-        touching={b: frozenset(t) for b, t in touching.items()},
+        touching=touching,
         pads_touching=pads,
         tcp=env.tcp_pose()[0],
         gripper_closed=env.gripper_command < 0,
@@ -205,37 +159,51 @@ def _state(drawer: float, slider: float, lights: dict[str, bool], location: dict
 
 
 # ---------------------------------------------------------------- preconditions and effects
-def holds(state: SymbolicState, req: tuple) -> bool:
+def stack_base(state: SymbolicState) -> str | None:
+    """The block a held block is stacked on: the first clear one on the table (in BLOCKS order), so the
+    stack skill and the effect agree on it."""
+    return next((b for b in layout.BLOCKS if b != state.held and state.location[b] == "table" and state.clear(b)),
+                None)
+
+
+def stack_top(state: SymbolicState) -> str | None:
+    """The block unstacking takes off: the first (in BLOCKS order) that rests on a block and has nothing on it."""
+    return next((b for b in layout.BLOCKS if b in state.stacked_on and state.clear(b)), None)
+
+
+def holds(state: SymbolicState, fact: facts.Precondition) -> bool:
     """Whether one precondition of the catalog (tasks/catalog.py) holds in the state."""
-    key, *args = req
-    if key == "hand_free":
-        return state.held is None
-    if key == "holding":
-        return state.held is not None
-    if key in ("drawer_open", "slider_left"):
-        return getattr(state, key) == args[0]
-    if key == "light":
-        return state.lights[args[0]] == args[1]
-    if key == "at":
-        return state.location[args[0]] == args[1]
-    if key == "clear":
-        return state.clear(args[0])
-    if key == "room":
-        return state.room[args[0]][args[1]]
-    if key == "surface_free":
-        return len(state.blocks_on(args[0])) < layout.REGIONS[args[0]].max_blocks
-    if key == "stack_base":
-        return any(b != state.held and state.location[b] == "table" and state.clear(b) for b in layout.BLOCKS)
-    if key == "stacked":
-        return bool(state.stacked_on)
-    raise ValueError(f"unknown precondition {req!r}")
+    match fact:
+        case facts.HandFree():
+            return state.held is None
+        case facts.Holding():
+            return state.held is not None
+        case facts.DrawerOpen(value):
+            return state.drawer_open == value
+        case facts.SliderLeft(value):
+            return state.slider_left == value
+        case facts.LightOn(color, on):
+            return state.lights[color] == on
+        case facts.At(block, surface):
+            return state.location[block] == surface
+        case facts.Clear(block):
+            return state.clear(block)
+        case facts.PushRoom(block, direction):
+            return state.room[block][direction]
+        case facts.SurfaceFree(surface):
+            return len(state.blocks_on(surface)) < layout.REGIONS[surface].max_blocks
+        case facts.StackBase():
+            return stack_base(state) is not None
+        case facts.Stacked():
+            return bool(state.stacked_on)
+    raise TypeError(f"{fact!r} is not a precondition")
 
 
-def satisfied(state: SymbolicState, requires: tuple[tuple, ...]) -> bool:
+def satisfied(state: SymbolicState, requires: tuple[facts.Precondition, ...]) -> bool:
     return all(holds(state, r) for r in requires)
 
 
-def apply_effects(state: SymbolicState, effects: tuple[tuple, ...]) -> SymbolicState:
+def apply_effects(state: SymbolicState, effects: tuple[facts.Effect, ...]) -> SymbolicState:
     """The symbolic state a task leaves behind (what the chain sampler plans with).
 
     Moving a block on the table invalidates every push corridor: the sampler cannot know the new
@@ -247,36 +215,37 @@ def apply_effects(state: SymbolicState, effects: tuple[tuple, ...]) -> SymbolicS
     held = state.held
     drawer_open, slider_left = state.drawer_open, state.slider_left
     rooms_valid = True
-    for key, *args in effects:
-        if key == "drawer_open":
-            drawer_open = args[0]
-        elif key == "slider_left":
-            slider_left = args[0]
-        elif key == "light":
-            lights[args[0]] = args[1]
-        elif key == "hold":
-            held = args[0]
-            location[held] = "robot"
-            stacked.pop(held, None)
-            rooms_valid = False
-        elif key == "put":
-            location[held] = args[0]
-            held = None
-        elif key == "stack":
-            base = next(b for b in layout.BLOCKS if b != held and location[b] == "table" and b not in stacked.values())
-            location[held] = "block"
-            stacked[held] = base
-            held = None
-            rooms_valid = False
-        elif key == "unstack":
-            top = next(iter(stacked))
-            del stacked[top]
-            location[top] = "table"
-            rooms_valid = False
-        elif key == "moved":
-            rooms_valid = False
-        else:
-            raise ValueError(f"unknown effect {key!r}")
+    for effect in effects:
+        match effect:
+            case facts.DrawerOpen(value):
+                drawer_open = value
+            case facts.SliderLeft(value):
+                slider_left = value
+            case facts.LightOn(color, on):
+                lights[color] = on
+            case facts.Hold(block):
+                held = block
+                location[held] = "robot"
+                stacked.pop(held, None)
+                rooms_valid = False
+            case facts.Put(surface):
+                location[held] = surface
+                held = None
+            case facts.Stack():
+                base = stack_base(state)
+                location[held] = "block"
+                stacked[held] = base
+                held = None
+                rooms_valid = False
+            case facts.Unstack():
+                top = stack_top(state)
+                del stacked[top]
+                location[top] = "table"
+                rooms_valid = False
+            case facts.Moved():
+                rooms_valid = False
+            case _:
+                raise TypeError(f"{effect!r} is not an effect")
     room = state.room if rooms_valid else {b: {1: False, -1: False} for b in layout.BLOCKS}
     return SymbolicState(drawer_open, slider_left, lights, location, stacked, held, room)
 

@@ -12,10 +12,11 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from hulc2_app.ui.controller import AffordanceView, AppController, UserError
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.ui.controller import AffordanceView, AppController
+from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
 from hulc2_app.ui.scene_view import as_tuple
-from hulc2_app.ui.teleop_tab import notify_error
 
 SOURCES = ("Live camera", "Recorded frame (Recordings tab)")
 FOLLOW_PERIOD_S = 0.5
@@ -56,7 +57,7 @@ class AffordanceTab:
         """quiet: a text edit, not a button press; problems show in the result line, not as pop-ups."""
         try:
             view = self.controller.predict_affordance(self.text.value, self._frame())
-        except UserError as exc:
+        except Hulc2Error as exc:
             if quiet:
                 self.result.content = f"**Cannot predict:** {exc}"
             else:
@@ -102,7 +103,7 @@ class AffordanceTab:
         while not stop.wait(FOLLOW_PERIOD_S):
             try:
                 self.show(self.controller.predict_affordance(self.text.value, None))
-            except UserError as exc:
+            except Hulc2Error as exc:
                 self.result.content = f"**Cannot predict:** {exc}"
                 stop.wait(2.0)
 

@@ -8,6 +8,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+from hulc2_app.config import FOLDERS
 from hulc2_app.ui.access import AccessPolicy, new_token, start_viser_server, url_host
 from hulc2_app.ui.affordance_tab import AffordanceTab
 from hulc2_app.ui.controller import AppController
@@ -21,8 +22,8 @@ from hulc2_app.ui.train_tab import TrainTab
 class ServeConfig:
     host: str = "127.0.0.1"
     port: int = 8080
-    recordings: str = "recordings"
-    models: str = "models"
+    recordings: str = FOLDERS.recordings
+    models: str = FOLDERS.models
     view_meshes: str = "full"  # "low" for browsers without a GPU
     token: str | None = None  # None: a new one for this launch
     allow_remote: bool = False  # accept any Host header (token and Origin still checked)
@@ -83,15 +84,15 @@ class App:
         self.view = SceneView(self.server, self.controller.env, self.config.view_meshes)
         tabs = self.server.gui.add_tab_group()
         with tabs.add_tab("Teleop"):
-            self.teleop = TeleopTab(self.server, self.controller)
+            self.teleop = TeleopTab(self.server, self.controller.teleop)
         with tabs.add_tab("Recordings"):
-            self.recordings = RecordingsTab(self.server, self.controller)
+            self.recordings = RecordingsTab(self.server, self.controller.recordings)
         with tabs.add_tab("Train"):
-            self.train = TrainTab(self.server, self.controller)
+            self.train = TrainTab(self.server, self.controller.models)
         with tabs.add_tab("Affordance"):
             self.affordance = AffordanceTab(self.server, self.controller, self.recordings.current_frame)
         self.teleop.on_recording_saved = lambda path: self.recordings.select_newest()
-        self.controller.loop.add_listener(lambda env, obs, info: self.view.update(env))
+        self.controller.teleop.loop.add_listener(lambda env, obs, info: self.view.update(env))
         self.server.on_client_connect(SceneView.default_camera)
         self.controller.start()
 

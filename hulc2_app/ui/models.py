@@ -18,6 +18,7 @@ from hulc2_app.affordance.predict import AffordancePredictor, Prediction
 from hulc2_app.affordance.runs import ACTIVE_FILE, CheckpointError, Run, active_run, list_runs, read_config, set_active
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.run_folder import FILES
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 
@@ -42,17 +43,15 @@ class ModelsController:
             self.job.cancel()
 
     # ---------------------------------------------------------------- training
-    def start_training(self, name: str = "", **form) -> TrainingJob:
-        """Launch `train affordance` on this app's recordings as a child process (one job at a time);
-        form holds TrainOptions' other fields."""
+    def start_training(self, name: str = "", kind: str = "affordance", **settings) -> TrainingJob:
+        """Launch `train <kind>` on this app's recordings as a child process (one job at a time); settings
+        by field name (the Train tab's form), checked by the kind's config (ConfigError, a Hulc2Error)."""
         if self.job is not None and self.job.running:
             raise UserError(f"training {self.job.name} is still running; cancel it or wait")
-        name = "-".join(str(name or "").split()) or f"affordance-{time.strftime('%Y%m%d-%H%M%S')}"
+        name = "-".join(str(name or "").split()) or f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}"
         if "/" in name or name.startswith(".") or (self.models_dir / name).exists():
             raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
-        options = TrainOptions(recordings=str(self.recordings_dir), out=str(self.models_dir / name), **form)
-        if not 0 < options.data_fraction <= 1 or options.epochs < 1 or (options.minutes or 0) < 0:
-            raise UserError("data fraction must be in (0, 1], epochs at least 1 and minutes not negative")
+        options = TrainOptions(str(self.recordings_dir), str(self.models_dir / name), kind, settings)
         if not self.store.windows():
             raise UserError("no annotated windows yet: annotate recordings (Recordings tab or `annotate auto`) first")
         self.models_dir.mkdir(parents=True, exist_ok=True)
@@ -91,7 +90,7 @@ class ModelsController:
             return ()
         paths = [self.models_dir, self.models_dir / ACTIVE_FILE]
         for folder in sorted(p for p in self.models_dir.iterdir() if p.is_dir()):
-            paths += [folder, *(folder / name for name in ("config.json", "model.pt", "metrics.json", "metrics.jsonl"))]
+            paths += [folder, *(folder / name for name in FILES)]
         return tuple((str(p), p.stat().st_mtime_ns) for p in paths if p.exists())
 
     def set_active_run(self, name: str) -> Run:

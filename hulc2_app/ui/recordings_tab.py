@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from hulc2_app.ui.controller import AppController, FrameLabel, RecordingRow, UserError
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import mark
-from hulc2_app.ui.teleop_tab import notify_error
+from hulc2_app.ui.recordings import FrameLabel, RecordingRow, RecordingsController
 
 CALVIN_TARGET = 0.01  # windows per frame
 MAX_MARKS = 40
 
 
 class RecordingsTab:
-    def __init__(self, server: viser.ViserServer, controller: AppController) -> None:
+    def __init__(self, server: viser.ViserServer, controller: RecordingsController) -> None:
         self.server = server
         self.controller = controller
         self.rows: dict[str, RecordingRow] = {}
@@ -84,7 +85,7 @@ class RecordingsTab:
             return
         try:
             recording = self.controller.open_recording(row.summary.path)
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
             self.refresh(client)
             return
@@ -107,7 +108,7 @@ class RecordingsTab:
             return
         try:
             frame = self.controller.frame(int(self.frame.value))
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
             return
         static, gripper = frame["rgb_static"], frame["rgb_gripper"]
@@ -136,7 +137,7 @@ class RecordingsTab:
         start, end = (int(v) for v in self.window.value)
         try:
             task, text = self.controller.suggest(start, end)
-        except UserError as exc:
+        except Hulc2Error as exc:
             if not only_if_untouched:
                 notify_error(client, exc)
             return
@@ -152,7 +153,7 @@ class RecordingsTab:
         start, end = (int(v) for v in self.window.value)
         try:
             window = self.controller.save_annotation(start, end, self.text.value, self._task)
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
             return
         if client is not None:
@@ -167,7 +168,7 @@ class RecordingsTab:
         window_id = self._selected_id()
         if window_id is None:
             return
-        window = self.controller.store.get(window_id)
+        window = self.controller.annotation(window_id)
         self.window.value = (window.start_frame, window.end_frame)
         self.text.value = window.text
         self.frame.value = window.start_frame
@@ -180,7 +181,7 @@ class RecordingsTab:
         start, end = (int(v) for v in self.window.value)
         try:
             self.controller.update_annotation(window_id, start, end, self.text.value)
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
             return
         self._refresh_annotations(select=window_id)
@@ -192,7 +193,7 @@ class RecordingsTab:
             return
         try:
             self.controller.delete_annotation(window_id)
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
         self._refresh_annotations()
 

@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import viser
 
-from hulc2_app.ui.controller import AppController, UserError
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.ui.teleop import TeleopController
 
 PREVIEW_EVERY = 3  # steps: 5 Hz previews at 15 Hz
 
 
-def notify_error(client: viser.ClientHandle | None, exc: Exception) -> None:
-    if client is not None:
-        client.add_notification("Cannot do that", str(exc), color="red", auto_close_seconds=8.0)
-
-
 class TeleopTab:
-    def __init__(self, server: viser.ViserServer, controller: AppController) -> None:
+    def __init__(self, server: viser.ViserServer, controller: TeleopController) -> None:
         self.server = server
         self.controller = controller
         pos, wxyz = controller.goal_pose()
@@ -48,7 +45,7 @@ class TeleopTab:
     def _on_gizmo(self, event) -> None:
         try:
             self.controller.set_target(self.gizmo.position, self.gizmo.wxyz)
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(event.client, exc)
 
     def _toggle_gripper(self) -> None:
@@ -65,7 +62,7 @@ class TeleopTab:
                     client.add_notification("Recording saved", path.name, color="green", auto_close_seconds=5.0)
             else:
                 self.controller.start_recording()
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
         finally:  # the button says what the controller is doing, also after a failure
             self._show_recording_state()
@@ -76,7 +73,7 @@ class TeleopTab:
     def _reset(self, client) -> None:
         try:
             self.controller.reset(int(self.seed.value))
-        except UserError as exc:
+        except Hulc2Error as exc:
             notify_error(client, exc)
             return
         pos, wxyz = self.controller.goal_pose()

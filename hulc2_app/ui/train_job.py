@@ -1,9 +1,12 @@
-"""A training run as a child process (`hulc2-app train affordance --json`), followed through its output.
+"""A training run as a child process (`hulc2-app train <kind> --json`), followed through its output.
 
 A child process keeps the app responsive (training wants both cores and would hold the GIL) and a
-crash in training cannot take the UI down. The child prints one JSON line per step and per evaluation
-on stderr and its result on stdout; anything else on stderr is log text, and the last of it is the
-error when the child fails. Cancelling terminates it; the best checkpoint written so far stays usable.
+crash in training cannot take the UI down. The child prints its progress lines (training/events.py) on
+stderr and its result on stdout; anything else on stderr is log text, and the last of it is the error
+when the child fails. Cancelling terminates it; the best checkpoint written so far stays usable.
+
+What differs between models is a ModelKind in KINDS: its command, its settings (the config dataclasses
+whose fields make the command's flags and the Train tab's form) and the validation errors it reports.
 """
 
 from __future__ import annotations
@@ -15,49 +18,72 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
+from hulc2_app.training.events import EVAL, STEP, parse_event
+from hulc2_app.training.settings import ConfigError, FormItem, form_items, to_argv
 
 NICENESS = 10  # the sim loop and the browser stay smooth while training runs
 MAX_LOSS_POINTS = 2000  # plotted training losses (older ones are thinned)
 
 
 @dataclass(frozen=True)
+class Metric:
+    """A validation figure a model's eval events carry, as the Train tab shows it (value x scale, in unit)."""
+
+    key: str
+    unit: str
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """A model the Train tab can train: `hulc2-app train <name>` with the settings of `configs`."""
+
+    name: str
+    configs: tuple[type, ...]  # the config dataclasses whose settings the command takes
+    build: Callable[[Mapping[str, Any]], Any]  # settings by field name -> the checked config (ConfigError)
+    metrics: tuple[Metric, ...]  # what its evaluations report, shown in the log and the plot
+
+    def form(self) -> list[FormItem]:
+        """The settings the Train tab's form shows, with the values it starts at."""
+        return form_items(*self.configs)
+
+    def describe(self, event: dict) -> str:
+        """One log line for an eval event."""
+        figures = ", ".join(f"{event[m.key] * m.scale:.1f} {m.unit}" for m in self.metrics)
+        return (f"epoch {event['epoch']}: train loss {event['train_loss']:.3f}, validation {figures} "
+                f"({event['elapsed_s']:.0f} s)")
+
+
+KINDS = {
+    "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config,
+                            (Metric("val_pixel_error", "px"), Metric("val_depth_error_m", "cm", 100.0))),
+}
+
+
+@dataclass(frozen=True)
 class TrainOptions:
-    """The Train tab's form; the same flags as `hulc2-app train affordance`."""
+    """A run to start: the model kind, its data and run folder, and its settings by field name (the rest
+    at their defaults); checked when built (ConfigError), as the command line would check them."""
 
     recordings: str
     out: str
-    data_fraction: float = TrainConfig.data_fraction
-    epochs: int = TrainConfig.epochs
-    minutes: float | None = None
-    val_fraction: float = TrainConfig.val_fraction
-    size: int = AffordanceConfig.image_size
-    width: int = AffordanceConfig.width
-    batch: int = TrainConfig.batch_size
-    seed: int = TrainConfig.seed
+    kind: str = "affordance"
+    settings: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ConfigError(f"no model kind {self.kind!r}; there are: {', '.join(KINDS)}")
+        KINDS[self.kind].build(self.settings)
 
     def argv(self) -> list[str]:
-        args = [sys.executable, "-m", "hulc2_app.cli", "train", "affordance", "--json",
-                "--recordings", self.recordings, "--out", self.out]
-        for flag, value in (("--data-fraction", self.data_fraction), ("--epochs", self.epochs),
-                            ("--val-fraction", self.val_fraction), ("--size", self.size), ("--width", self.width),
-                            ("--batch", self.batch), ("--seed", self.seed)):
-            args += [flag, str(value)]
-        if self.minutes:
-            args += ["--minutes", str(self.minutes)]
-        return args
-
-
-def progress_of(event: dict, minutes: float | None) -> float:
-    """Share done after a step event: steps over all steps, or time over the budget if that is ahead."""
-    share = event["step"] / max(event["total"], 1)
-    if minutes:
-        share = max(share, event["elapsed_s"] / (60.0 * minutes))
-    return min(share, 0.99)  # 100% only when the child has finished and saved
+        return [sys.executable, "-m", "hulc2_app.cli", "train", self.kind, "--json", "--recordings", self.recordings,
+                "--out", self.out, *to_argv(self.settings, *KINDS[self.kind].configs)]
 
 
 class TrainingJob:
@@ -65,6 +91,7 @@ class TrainingJob:
 
     def __init__(self, options: TrainOptions, on_change: Callable[[TrainingJob], None] | None = None) -> None:
         self.options = options
+        self.kind = KINDS[options.kind]
         self.on_change = on_change
         self.name = Path(options.out).name
         self.state = "running"
@@ -119,26 +146,21 @@ class TrainingJob:
             self._take(line.rstrip("\n"))
 
     def _take(self, line: str) -> None:
-        try:
-            event = json.loads(line)
-        except json.JSONDecodeError:
-            event = None
-        if not isinstance(event, dict) or "event" not in event:
+        event = parse_event(line)
+        if event is None:
             if line.strip():
                 self.log.append(line)
             return
-        if event["event"] == "step":
+        if event["event"] == STEP:
             self.losses.append((event["step"], event["loss"]))
             if len(self.losses) > MAX_LOSS_POINTS:
                 self.losses = self.losses[::2]
-            self.progress = progress_of(event, self.options.minutes)
+            self.progress = min(event["progress"], 0.99)  # 100% only when the child has finished and saved
             if event["step"] % 10 == 0:
                 self._changed()
-        elif event["event"] == "eval":
+        elif event["event"] == EVAL:
             self.evals.append(event)
-            self.log.append(f"epoch {event['epoch']}: train loss {event['train_loss']:.3f}, "
-                            f"validation {event['val_pixel_error']:.1f} px, "
-                            f"{100 * event['val_depth_error_m']:.1f} cm ({event['elapsed_s']:.0f} s)")
+            self.log.append(self.kind.describe(event))
             self._changed()
 
     def _wait(self) -> None:

@@ -1,0 +1,41 @@
+"""What anything that acts on the play table implements: the scripted expert today, learned agents later.
+
+An agent is reset with an instruction (and the task, which only the scripted expert may use) and then
+asked for one rel action per observation. When it has nothing left to do it raises AgentGaveUp; the
+rollout, not the agent, decides success, by asking the oracle after every step.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.sim.observation import Observation
+from hulc2_app.tasks.catalog import Task
+
+
+class AgentGaveUp(Hulc2Error):
+    """Raised by Agent.act when the agent has no further action for its instruction (the message says why)."""
+
+
+class Agent(Protocol):
+    """Acts on the play table towards an instruction, one 7-D rel action in [-1, 1] per observation."""
+
+    def reset(self, instruction: str, obs: Observation, task: Task | None = None) -> None:
+        """Start on a new instruction from the current observation (task: for agents that need it)."""
+        ...
+
+    def act(self, obs: Observation) -> np.ndarray:
+        """The next rel action; raises AgentGaveUp when there is none, Hulc2Error when it cannot act."""
+        ...
+
+    @property
+    def phase(self) -> str:
+        """What drives the arm now, for the status line and the results ("scripted", "learned", ...)."""
+        ...
+
+    def info(self) -> dict:
+        """A few JSON-friendly facts about the agent's current state, for display."""
+        ...

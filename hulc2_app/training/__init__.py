@@ -1,0 +1,1 @@
+"""What training any model needs: its settings, device, processes, schedule, progress lines and run folder."""

@@ -1,0 +1,204 @@
+"""RecordingsController: the recordings folder as the Recordings tab browses and annotates it.
+
+viser runs callbacks concurrently (the window slider alone triggers a suggestion on every move), and
+they share one open Recording (one file handle, one seeking reader) and one physics-only env that
+judges recorded states: one lock serialises everything that touches either.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hulc2_app.annotate.store import AnnotationStore, Window
+from hulc2_app.config import SimConfig
+from hulc2_app.record import schemas
+from hulc2_app.record.reader import Recording, RecordingSummary, inspect
+from hulc2_app.record.recorder import RecordingError
+from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.sim.observation import Frame
+from hulc2_app.ui.errors import UserError
+
+
+@dataclass
+class RecordingRow:
+    """One line of the Recordings tab."""
+
+    summary: RecordingSummary
+    windows: int
+    coverage: float  # windows per frame (CALVIN's target is 0.01)
+
+    @property
+    def label(self) -> str:
+        s = self.summary
+        mark = " [damaged]" if s.damaged else (" [recovered]" if s.recovered else "")
+        return f"{Path(s.path).stem}  {s.duration_s:.0f} s  {s.frames} fr  {self.windows} ann{mark}"
+
+
+@dataclass(frozen=True)
+class FrameLabel:
+    """A recorded frame's affordance label: where the gripper will close, as the cameras see it."""
+
+    static_uv: np.ndarray
+    gripper_uv: np.ndarray  # NaN when out of the gripper camera's view
+    depth: float  # metres along the static camera's axis
+    world: np.ndarray
+
+
+def _file_key(path: Path) -> tuple:
+    try:
+        stat = path.stat()
+    except OSError:
+        return ()
+    return stat.st_size, stat.st_mtime_ns
+
+
+class RecordingsController:
+    """The list of recordings, the one open for browsing, its frames, labels and annotations."""
+
+    def __init__(self, recordings_dir: Path, store: AnnotationStore) -> None:
+        self.recordings_dir = recordings_dir
+        self.store = store
+        self._probe = PlayTableEnv(SimConfig(render=False))  # judges recorded states, never the live env
+        self._lock = threading.RLock()
+        self._open: Recording | None = None
+        self._open_frames: list[Frame] | None = None
+        self._open_labels: dict[int, FrameLabel] | None = None
+        self._verified: dict[str, tuple[tuple, RecordingSummary]] = {}  # path -> (size, mtime), full check
+
+    def close(self) -> None:
+        with self._lock:
+            if self._open is not None:
+                self._open.close()
+                self._open = None
+            self._probe.close()
+
+    def register(self, path: Path) -> None:
+        """Make a finished recording known to the annotation store."""
+        summary = inspect(path)
+        self.store.register_recording(summary.recording_id, path, summary.frames, summary.control_hz)
+
+    # ---------------------------------------------------------------- the list
+    def recordings(self) -> list[RecordingRow]:
+        """Every recording in the folder, newest first, with its annotation count."""
+        counts: dict[str, int] = {}
+        for w in self.store.windows():
+            counts[w.recording_id] = counts.get(w.recording_id, 0) + 1
+        rows = []
+        for path in sorted(self.recordings_dir.glob(f"*{schemas.FINAL_SUFFIX}"), reverse=True):
+            summary = self._checked(path) or inspect(path)
+            n = counts.get(summary.recording_id or "", 0)
+            rows.append(RecordingRow(summary, n, n / summary.frames if summary.frames else 0.0))
+        return rows
+
+    def _checked(self, path: Path) -> RecordingSummary | None:
+        """The full check (every chunk's CRC) of a file made when it was opened, if it is unchanged since."""
+        entry = self._verified.get(str(path))
+        return entry[1] if entry is not None and entry[0] == _file_key(path) else None
+
+    # ---------------------------------------------------------------- the open recording
+    def open_recording(self, path: str | Path) -> Recording:
+        """Open a recording for browsing, checking every chunk first (a flipped bit inside is not in the
+        summary the list reads); damaged or vanished files raise UserError and are marked in the list."""
+        path = Path(path)
+        if not path.exists():
+            raise UserError(f"{path.name} is gone (deleted or moved); refresh the list")
+        summary = self._checked(path)
+        if summary is None:
+            summary = inspect(path, verify=True)
+            self._verified[str(path)] = (_file_key(path), summary)
+        if summary.damaged:
+            raise UserError(f"{path.name} is damaged ({summary.problem}); run `hulc2-app recover {path}` "
+                            "to keep every readable second of it")
+        try:
+            recording = Recording(path)
+        except OSError as exc:
+            raise UserError(f"cannot read {path.name} ({exc.strerror or exc})") from None
+        with self._lock:
+            if self._open is not None:
+                self._open.close()
+            self._open, self._open_frames, self._open_labels = recording, None, None
+        self.store.register_recording(recording.recording_id, path, len(recording), recording.control_hz)
+        return recording
+
+    @property
+    def recording_open(self) -> bool:
+        return self._open is not None
+
+    @property
+    def opened(self) -> Recording:
+        recording = self._open
+        if recording is None:
+            raise UserError("open a recording first")
+        if not recording.path.exists():
+            raise UserError(f"{recording.path.name} was deleted while open; pick another recording")
+        return recording
+
+    def frame(self, index: int, images: bool = True) -> Frame:
+        with self._lock:
+            try:
+                return self.opened.frame(int(index), images)
+            except IndexError as exc:
+                raise UserError(str(exc)) from None
+            except (RecordingError, OSError) as exc:
+                raise UserError(f"cannot read frame {index}: {exc}") from None
+
+    def suggest(self, start: int, end: int) -> tuple[str | None, str]:
+        """The oracle's task for a window (judged from the recorded states) and a paraphrase for it."""
+        from hulc2_app.tasks.catalog import get_task
+        from hulc2_app.tasks.oracle import detect
+        from hulc2_app.tasks.symbolic import snapshot
+
+        with self._lock:
+            n = len(self.opened)
+            if not 0 <= start < end < n:
+                raise UserError(f"window {start}..{end} is outside the recording (0..{n - 1})")
+            self._probe.set_state(self.frame(start, images=False)["state"])
+            before = snapshot(self._probe)
+            self._probe.set_state(self.frame(end, images=False)["state"])
+            done = detect(before, snapshot(self._probe))
+        if not done:
+            return None, ""
+        task = get_task(done[0])
+        return task.name, task.train[0]
+
+    def frame_labels(self) -> dict[int, FrameLabel]:
+        """Affordance labels of the open recording's annotated frames, by frame."""
+        from hulc2_app.annotate.labels import extract_recording
+
+        with self._lock:
+            if self._open_labels is not None:
+                return self._open_labels
+            recording = self.opened
+            if self._open_frames is None:  # read once per opened recording: long ones take seconds
+                self._open_frames = list(recording.iter_frames(images=False))
+            labels = extract_recording(recording, self.store, self._probe, frames=self._open_frames)
+            self._open_labels = {
+                f: FrameLabel(labels.static_uv[i], labels.gripper_uv[i], float(labels.static_depth[i]), labels.world[i])
+                for i, f in enumerate(labels.frame)}
+            return self._open_labels
+
+    # ---------------------------------------------------------------- annotations
+    def save_annotation(self, start: int, end: int, text: str, task: str | None = None) -> Window:
+        self._open_labels = None  # labels live inside annotated windows
+        return self.store.add(self.opened.recording_id, int(start), int(end), text, task=task or None)
+
+    def update_annotation(self, window_id: int, start: int, end: int, text: str) -> Window:
+        self._open_labels = None
+        return self.store.update(int(window_id), start_frame=int(start), end_frame=int(end), text=text)
+
+    def delete_annotation(self, window_id: int) -> None:
+        self._open_labels = None
+        self.store.delete(int(window_id))
+
+    def annotation(self, window_id: int) -> Window:
+        return self.store.get(int(window_id))
+
+    def annotations(self) -> list[Window]:
+        return self.store.windows(self.opened.recording_id)
+
+    def coverage(self) -> dict:
+        return self.store.coverage(self.opened.recording_id)
