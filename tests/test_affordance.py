@@ -87,6 +87,11 @@ def test_train_and_predict_from_the_command_line(recorded, tmp_path):
     assert report["val_samples"] > 0 and report["val_pixel_error"] >= 0
     language = report["language"]
     assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] >= 0
+    unseen = subprocess.run([sys.executable, "-m", "hulc2_app.cli", "evaluate", "affordance", "--checkpoint", str(out),
+                             "--recordings", str(folder), "--unseen", "--no-language", "--json"],
+                            capture_output=True, text=True, timeout=600)
+    assert unseen.returncode == 0, unseen.stderr[-2000:]
+    assert json.loads(unseen.stdout)["val_samples"] > report["val_samples"], "another collection: every frame counts"
 
 
 def test_block_segmentation_finds_a_block_where_it_projects(physics_env):

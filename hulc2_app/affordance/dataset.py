@@ -56,7 +56,10 @@ class AffordanceData:
 
 def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, image_size: int,
               val_fraction: float = 0.2, data_fraction: float = 1.0, seed: int = 0) -> AffordanceData:
-    """Samples of every labelled frame, split by time per recording; data_fraction thins training windows."""
+    """Samples of every labelled frame, split by time per recording; data_fraction thins training windows.
+
+    val_fraction 1 puts every frame in validation: recordings the model never saw, to measure it on.
+    """
     from hulc2_app.tasks.catalog import TASKS
 
     if len(labels) == 0:
@@ -85,6 +88,6 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
         keep = rng.choice(train_windows, size=max(1, int(round(data_fraction * len(train_windows)))), replace=False)
         train_idx = train_idx[np.isin(window[train_idx], keep)]
     val_idx = np.flatnonzero(is_val)
-    if len(train_idx) == 0 or len(val_idx) == 0:
+    if len(val_idx) == 0 or (len(train_idx) == 0 and val_fraction < 1):
         raise ValueError("need labelled windows in both the first and the last part of the recordings; record more")
     return AffordanceData(caches, ids, everything.subset(train_idx), everything.subset(val_idx), image_size)

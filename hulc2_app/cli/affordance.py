@@ -68,8 +68,9 @@ def _evaluate(args: argparse.Namespace) -> dict:
     except CheckpointError as exc:
         raise UsageError(str(exc)) from None
     meta = predictor.meta
-    data, store = _affordance_data(args.recordings, meta["model"]["image_size"], meta["train"]["val_fraction"],
-                                   1.0, meta["train"]["seed"])
+    val_fraction = 1.0 if args.unseen else meta["train"]["val_fraction"]
+    data, store = _affordance_data(args.recordings, meta["model"]["image_size"], val_fraction, 1.0,
+                                   meta["train"]["seed"])
     result = {"checkpoint": args.checkpoint, "val_samples": len(data.val), **validation_errors(predictor, data)}
     if not args.no_language:
         recordings = {r: row["path"] for r, row in store.recordings().items()}
@@ -111,6 +112,8 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")
     p.add_argument("--recordings", default="recordings", help="the recordings it was trained on")
     p.add_argument("--no-language", action="store_true", help="skip the red/blue block language check")
+    p.add_argument("--unseen", action="store_true",
+                   help="the recordings were never trained on (another collection): measure on all their frames")
     p = add("predict", "run a trained model on a recorded frame (affordance)", _predict)
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--checkpoint", required=True)
