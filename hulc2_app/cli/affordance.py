@@ -9,6 +9,7 @@ import time
 
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
 from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, store_errors_as_usage
+from hulc2_app.config import FOLDERS
 from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
 
 
@@ -26,7 +27,7 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     for entry in skipped + labels.skipped:  # one bad file does not stop training on the others
         print(f"skipped {entry}", file=sys.stderr)
     try:
-        data = load_data(labels, store, os.path.join(recordings, ".cache"), size,
+        data = load_data(labels, store, FOLDERS.cache_root(recordings), size,
                          val_fraction=val_fraction, data_fraction=data_fraction, seed=seed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -44,7 +45,7 @@ def _train(args: argparse.Namespace) -> dict | None:
     from hulc2_app.training.distributed import training_runtime
 
     # under torchrun every process runs this; without it, one process on config.device
-    out = args.out or os.path.join("models", f"affordance-{time.strftime('%Y%m%d-%H%M%S')}")
+    out = args.out or os.path.join(FOLDERS.models, f"affordance-{time.strftime('%Y%m%d-%H%M%S')}")
     with training_runtime(config.device) as runtime:
         with runtime.main_first():  # rank 0 extracts the labels and builds the caches, the others read them
             data, _ = _affordance_data(args.recordings, config.model.image_size, config.val_fraction,
@@ -104,13 +105,13 @@ def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
     p = add("train", "train a model from the recordings (affordance)", _train)
     p.add_argument("what", choices=("affordance",))
-    p.add_argument("--recordings", default="recordings")
+    p.add_argument("--recordings", default=FOLDERS.recordings)
     p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
     add_arguments(p, TrainConfig, AffordanceConfig)  # the settings' flags, defaults and help (affordance/config.py)
     p = add("evaluate", "a trained model's validation errors and language check (affordance)", _evaluate)
     p.add_argument("what", choices=("affordance",))
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")
-    p.add_argument("--recordings", default="recordings", help="the recordings it was trained on")
+    p.add_argument("--recordings", default=FOLDERS.recordings, help="its recordings (--unseen: others)")
     p.add_argument("--no-language", action="store_true", help="skip the red/blue block language check")
     p.add_argument("--unseen", action="store_true",
                    help="the recordings were never trained on (another collection): measure on all their frames")
