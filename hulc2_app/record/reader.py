@@ -83,6 +83,21 @@ def _scan(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
     return metadata, counts, "; ".join(problems) or None
 
 
+def _damage(path: Path, metadata: dict[str, str]) -> str | None:
+    """What is damaged in a file whose summary is intact, chunk by chunk (CRCs only, no message parsed),
+    with the frame after which each damage lies."""
+    start_ns, hz = metadata.get("start_ns", ""), _number(metadata.get("control_hz"))
+    last_frame, problems = None, []
+    for record in walk_file(path, open_chunks=False):
+        if isinstance(record, Damage):
+            where = f"after frame {last_frame}" if last_frame is not None else "before the first frame"
+            rest = "" if record.end is None else f"; readable again from byte {record.end}"
+            problems.append(f"{record.reason} at byte {record.start}, {where}{rest}")
+        elif type(record).__name__ == "Chunk" and start_ns.isdigit() and hz:
+            last_frame = frame_at(int(start_ns), record.message_end_time, hz)
+    return "; ".join(problems) or None
+
+
 def _number(text: str | None) -> float | None:
     """A positive finite number from a metadata string, or None (metadata is only text from a file)."""
     try:
@@ -130,7 +145,7 @@ def _summarise(path: Path, size: int, in_progress: bool, verify: bool) -> Record
             topics = {c.id: c.topic for c in summary.channels.values()}
             counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
         if verify:
-            problem = _scan(path)[2]
+            problem = _damage(path, metadata)
     except OSError:
         raise
     except Exception:  # noqa: BLE001 - no readable summary: truncated or corrupt, scan what is there

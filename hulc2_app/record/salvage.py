@@ -19,7 +19,7 @@ from pathlib import Path
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import McapRecord
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
 MAGIC = b"\x89MCAP0\r\n"
 _OPCODES = {int(op) for op in Opcode}
@@ -51,8 +51,9 @@ class _Unreadable(Exception):
         self.reason = reason
 
 
-def _parse(data, pos: int) -> tuple[list[McapRecord], int]:
-    """The records of the top-level record at pos (a chunk's inner records), and where the next begins."""
+def _parse(data, pos: int, open_chunks: bool = True) -> tuple[list[McapRecord], int]:
+    """The records of the top-level record at pos (a chunk's inner records, or with open_chunks False the
+    chunk itself once its CRC is checked), and where the next record begins."""
     size = len(data)
     if pos + _HEADER > size:
         raise _Unreadable(_reason(EndOfFile(), cut_off=True))
@@ -63,10 +64,13 @@ def _parse(data, pos: int) -> tuple[list[McapRecord], int]:
         raise _Unreadable(f"unreadable bytes (no MCAP record starts at byte {pos})")
     if end > size:
         raise _Unreadable(_reason(EndOfFile(), cut_off=True))
-    reader = StreamReader(io.BytesIO(data[pos:end]), skip_magic=True, validate_crcs=True, record_size_limit=None)
+    reader = StreamReader(io.BytesIO(data[pos:end]), skip_magic=True, validate_crcs=True, record_size_limit=None,
+                          emit_chunks=not open_chunks)
     records: list[McapRecord] = []
     try:
         for record in reader.records:
+            if not open_chunks and opcode == Opcode.CHUNK:
+                get_chunk_data_stream(record, validate_crc=True)  # decompress and check, parse nothing
             records.append(record)
     except EndOfFile:
         pass  # the one record was read: the reader looked for the next
@@ -100,16 +104,17 @@ def next_chunk(data, start: int) -> int | None:
     return None
 
 
-def walk(data) -> Iterator[McapRecord | Damage]:
+def walk(data, open_chunks: bool = True) -> Iterator[McapRecord | Damage]:
     """Every readable record of an MCAP file's data section in order, a Damage for each stretch skipped.
 
     data is the whole file (bytes or an mmap); it must start with the MCAP magic. Walking ends at the
-    data section's end record (the summary after it repeats what was read).
+    data section's end record (the summary after it repeats what was read). With open_chunks False each
+    chunk is yielded whole once its CRC holds: a check of the whole file without parsing every message.
     """
     pos = len(MAGIC)
     while pos < len(data):
         try:
-            records, end = _parse(data, pos)
+            records, end = _parse(data, pos, open_chunks)
         except _Unreadable as exc:
             following = next_chunk(data, pos + 1)
             yield Damage(pos, following, exc.reason)
@@ -123,10 +128,10 @@ def walk(data) -> Iterator[McapRecord | Damage]:
         pos = end
 
 
-def walk_file(path: str | Path) -> Iterator[McapRecord | Damage]:
+def walk_file(path: str | Path, open_chunks: bool = True) -> Iterator[McapRecord | Damage]:
     """walk() over a file, memory-mapped (recordings can be larger than is comfortable to read whole)."""
     with open(path, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise ValueError(f"{Path(path).name} is not an MCAP file (wrong magic bytes)")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            yield from walk(data)
+            yield from walk(data, open_chunks)
