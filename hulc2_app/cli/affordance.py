@@ -8,7 +8,7 @@ import sys
 import time
 
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
-from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, store_errors_as_usage
+from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store
 from hulc2_app.config import FOLDERS
 from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
 
@@ -34,7 +34,6 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     return data, store
 
 
-@store_errors_as_usage
 def _train(args: argparse.Namespace) -> dict | None:
     try:  # before torch loads: a bad number is refused at once
         config = training_config(values_from(args, TrainConfig, AffordanceConfig))
@@ -59,15 +58,11 @@ def _train(args: argparse.Namespace) -> dict | None:
     return {"checkpoint": out, "train_samples": len(data.train), "val_samples": len(data.val), "best": best}
 
 
-@store_errors_as_usage
 def _evaluate(args: argparse.Namespace) -> dict:
     from hulc2_app.affordance.evaluate import language_check, validation_errors
-    from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
+    from hulc2_app.affordance.predict import AffordancePredictor
 
-    try:
-        predictor = AffordancePredictor(args.checkpoint)
-    except CheckpointError as exc:
-        raise UsageError(str(exc)) from None
+    predictor = AffordancePredictor(args.checkpoint)
     meta = predictor.meta
     val_fraction = 1.0 if args.unseen else meta["train"]["val_fraction"]
     data, store = _affordance_data(args.recordings, meta["model"]["image_size"], val_fraction, 1.0,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -26,25 +25,10 @@ def open_env(render: bool):
 
 
 def open_store(recordings: str):
-    """The annotation database of a recordings folder; StoreError if it is unreadable (handlers that open
-    it wear @store_errors_as_usage)."""
+    """The annotation database of a recordings folder; StoreError (one line, like every Hulc2Error) if
+    it is unreadable."""
     from hulc2_app.annotate.store import AnnotationStore
     from hulc2_app.config import FOLDERS
 
     return AnnotationStore(FOLDERS.database_path(recordings))
 
-
-def store_errors_as_usage(handler: Handler) -> Handler:
-    """The handler with an unusable annotation database (StoreError, at opening or in any later call)
-    reported as a usage error: one line that names the file and what to do, exit 2."""
-
-    @functools.wraps(handler)
-    def run(args: argparse.Namespace) -> Any:
-        from hulc2_app.annotate.store import StoreError
-
-        try:
-            return handler(args)
-        except StoreError as exc:
-            raise UsageError(str(exc)) from None
-
-    return run

@@ -7,7 +7,7 @@ import math
 import os
 import sys
 
-from hulc2_app.cli.common import AddCommand, UsageError, open_store, store_errors_as_usage
+from hulc2_app.cli.common import AddCommand, UsageError, open_store
 from hulc2_app.config import DATA, FOLDERS
 
 
@@ -35,15 +35,11 @@ def _info(args: argparse.Namespace) -> dict:
 
 
 def _recover(args: argparse.Namespace) -> dict:
-    from hulc2_app.record.recorder import RecordingError
     from hulc2_app.record.recovery import recover, recover_all
 
     if not os.path.exists(args.path):
         raise UsageError(f"{args.path} does not exist")
-    try:
-        results = recover_all(args.path) if os.path.isdir(args.path) else [recover(args.path)]
-    except RecordingError as exc:
-        raise UsageError(str(exc)) from None
+    results = recover_all(args.path) if os.path.isdir(args.path) else [recover(args.path)]
     if not args.json:  # one line per file; the lists below are for --json
         for result in results:
             print(result.describe(), file=sys.stderr)
@@ -51,7 +47,6 @@ def _recover(args: argparse.Namespace) -> dict:
             "left_alone": [{"path": r.original, "why": r.left_alone} for r in results if r.left_alone]}
 
 
-@store_errors_as_usage
 def _annotate(args: argparse.Namespace) -> dict:
     from hulc2_app.annotate.auto import auto_annotate, scan
 
@@ -105,7 +100,6 @@ def _cache(args: argparse.Namespace) -> dict:
     return {"built": built, "skipped": skipped}
 
 
-@store_errors_as_usage
 def _labels(args: argparse.Namespace) -> dict:
     from hulc2_app.annotate.auto import scan
     from hulc2_app.annotate.labels import extract_all

@@ -21,7 +21,6 @@ tell a crashed build from one in progress.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
@@ -37,7 +36,7 @@ from PIL import Image
 from hulc2_app.config import DATA
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.record.reader import Recording, inspect
-from hulc2_app.record.recorder import RecordingError
+from hulc2_app.record.recorder import RecordingError, try_lock
 from hulc2_app.record.schemas import FINAL_SUFFIX
 
 CACHE_VERSION = 2  # 2: folders named <stem>-<recording key>-<settings key>, kept per settings
@@ -171,9 +170,7 @@ def _try_lock(folder: Path) -> int | None:
         fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     except FileNotFoundError:
         return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    if not try_lock(fd):
         os.close(fd)
         return None
     return fd

@@ -58,6 +58,13 @@ class RecordingSummary:
         return out
 
 
+def _describe(damage: Damage, last_frame: int | None) -> str:
+    """A damaged stretch for the user: what, where in the file, and after which frame."""
+    where = f"after frame {last_frame}" if last_frame is not None else "before the first frame"
+    rest = "" if damage.end is None else f"; readable again from byte {damage.end}"
+    return f"{damage.reason} at byte {damage.start}, {where}{rest}"
+
+
 def _scan(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
     """Read a file record by record, past damage (no index needed): metadata, messages per topic, and
     what is wrong with it, with the frames where it is."""
@@ -68,9 +75,7 @@ def _scan(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
     for record in walk_file(path):
         if isinstance(record, Damage):
             frames = counts.get(schemas.ROBOT_OBS, 0)
-            where = f"after frame {frames - 1}" if frames else "before the first frame"
-            rest = "" if record.end is None else f"; readable again from byte {record.end}"
-            problems.append(f"{record.reason} at byte {record.start}, {where}{rest}")
+            problems.append(_describe(record, frames - 1 if frames else None))
             continue
         kind = type(record).__name__
         if kind == "Metadata" and record.name == schemas.METADATA_NAME:
@@ -90,9 +95,7 @@ def _damage(path: Path, metadata: dict[str, str]) -> str | None:
     last_frame, problems = None, []
     for record in walk_file(path, open_chunks=False):
         if isinstance(record, Damage):
-            where = f"after frame {last_frame}" if last_frame is not None else "before the first frame"
-            rest = "" if record.end is None else f"; readable again from byte {record.end}"
-            problems.append(f"{record.reason} at byte {record.start}, {where}{rest}")
+            problems.append(_describe(record, last_frame))
         elif type(record).__name__ == "Chunk" and start_ns.isdigit() and hz:
             last_frame = frame_at(int(start_ns), record.message_end_time, hz)
     return "; ".join(problems) or None

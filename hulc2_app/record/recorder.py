@@ -56,7 +56,7 @@ def frame_at(start_ns: int, log_time: int, control_hz: float) -> int:
     return int(round((log_time - start_ns) * control_hz / 1e9))
 
 
-def try_lock(file: IO[bytes]) -> bool:
+def try_lock(file: IO[bytes] | int) -> bool:
     """Take the exclusive lock that marks a recording as being written; False if someone holds it.
 
     The recorder holds it until the file is finalised, so recovery (at start-up, `recover`, a second
@@ -64,7 +64,7 @@ def try_lock(file: IO[bytes]) -> bool:
     the lock when the writer dies, SIGKILL included.
     """
     try:
-        fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a file object or a descriptor
     except BlockingIOError:
         return False
     return True

@@ -115,8 +115,8 @@ def recover(path: str | Path, config: RecordConfig = RecordConfig()) -> Recovery
                                  "nothing to recover, so it is left as it is")
         if source.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{path.name} is not an MCAP file; nothing to recover")
-        summary = inspect(path, verify=True)
-        if not summary.damaged and not summary.in_progress:
+        unfinished = path.name.endswith(schemas.PART_SUFFIX)  # always rewritten: no need to check it first
+        if not unfinished and not inspect(path, verify=True).damaged:
             raise RecordingError(f"{path.name} is complete and valid; nothing to recover")
         target = _final_name(path)
         if target != path and target.exists():
