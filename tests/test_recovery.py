@@ -222,6 +222,8 @@ def _unreadable_files(finished, tmp_path, capsys, main, AnnotationStore):
         p.chmod(0o777)
     capsys.readouterr()
     with _as_nobody():
+        if not os.access(ROOT / "scenes" / "playtable.xml", os.R_OK, effective_ids=True):  # the env reads it
+            pytest.skip("this checkout is not readable by other users (a private folder)")
         codes = [main([*command, "--json", "--quiet"]) for command in commands]
     out = capsys.readouterr()
     assert "Traceback" not in out.err
