@@ -113,6 +113,16 @@ class PlayConfig:
 
     waypoint_noise: float = 0.004  # m, std of the offset added to each waypoint
     idle_probability: float = 0.3  # chance of an idle wander between two tasks
+    rest_probability: float = 0.2  # chance of a rest between two tasks (hand empty): home or near it
+    home_share: float = 0.7  # of the rests, those at the home pose itself (the rest within neutral_spread)
+    neutral_spread: float = 0.08  # m, largest offset of a neutral rest pose from home, per axis
+    rest_steps: tuple[int, int] = (8, 30)  # pause at a rest pose, steps (a range, upper bound excluded)
+    # The next task is drawn by need (tasks/play.py choose_move): how many moves ahead a move's use is
+    # looked for, what a later task's need is worth now, and how strongly the neediest are preferred
+    # (the need raised to this power).
+    lookahead: int = 2
+    lookahead_discount: float = 0.5
+    balance_sharpness: float = 3.0
     max_task_steps: int = 240  # a skill that has not finished by then is abandoned
 
 

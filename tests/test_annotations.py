@@ -1,9 +1,11 @@
 import multiprocessing as mp
+import shutil
+import sqlite3
 
 import numpy as np
 import pytest
 
-from hulc2_app.annotate.store import AnnotationError, AnnotationStore
+from hulc2_app.annotate.store import SCHEMA_VERSION, AnnotationError, AnnotationStore, StoreError
 from hulc2_app.language import MAX_INSTRUCTION
 
 
@@ -73,9 +75,47 @@ def test_coverage_and_exports(store, tmp_path):
     cov = store.coverage()
     assert cov["frames"] == 1500 and cov["windows"] == 3 and cov["windows_per_frame"] == pytest.approx(3 / 1500)
     assert cov["frames_covered"] == 96 + 32 and cov["per_task"]["open_drawer"] == 1
+    assert cov["per_task_per_hour"]["open_drawer"] == pytest.approx(1 / (1500 / 15 / 3600))
+    assert store.coverage(tasks=["open_drawer", "stack_block"])["per_task"]["stack_block"] == 0
     assert cov["per_source"] == {"human": 2, "auto": 1}
     assert store.coverage("rec-b")["windows"] == 1
     data = np.load(store.export_calvin(tmp_path / "auto_lang_ann.npy"), allow_pickle=True).item()
     assert data["language"]["ann"][0] == "open the drawer" and data["info"]["indx"][0] == (0, 63)
     assert data["info"]["recording"] == ["rec-a", "rec-a", "rec-b"]
     assert "close the drawer" in store.export_json(tmp_path / "windows.json").read_text()
+
+
+def _folder_with_store(root):
+    folder = root / "recordings"
+    folder.mkdir()
+    (folder / "a.mcap").write_bytes(b"a recording")
+    store = AnnotationStore(folder / "annotations.sqlite3")
+    store.register_recording("rec-a", folder / "a.mcap", 1000, 15.0)
+    store.add("rec-a", 0, 63, "open the drawer", task="open_drawer")
+    return folder
+
+
+def test_a_moved_or_copied_recordings_folder_keeps_its_annotations(tmp_path):
+    folder = _folder_with_store(tmp_path)
+    moved = shutil.move(folder, tmp_path / "elsewhere")
+    copied = shutil.copytree(moved, tmp_path / "copy")
+    for place in (moved, copied):
+        store = AnnotationStore(place / "annotations.sqlite3")
+        assert store.recordings()["rec-a"]["path"] == str(place / "a.mcap")
+        assert [w.text for w in store.windows("rec-a")] == ["open the drawer"]
+
+
+def test_a_store_of_absolute_paths_is_migrated_and_a_newer_one_refused(tmp_path):
+    folder = _folder_with_store(tmp_path)
+    with sqlite3.connect(folder / "annotations.sqlite3") as conn:  # as version 0 wrote it: the path as given
+        conn.execute("UPDATE recordings SET path=?", (str(folder / "a.mcap"),))
+        conn.execute("PRAGMA user_version=0")
+    moved = shutil.move(folder, tmp_path / "moved")
+    store = AnnotationStore(moved / "annotations.sqlite3")
+    assert store.recordings()["rec-a"]["path"] == str(moved / "a.mcap")
+    with sqlite3.connect(moved / "annotations.sqlite3") as conn:
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+        assert conn.execute("SELECT path FROM recordings").fetchone()[0] == "a.mcap"
+        conn.execute(f"PRAGMA user_version={SCHEMA_VERSION + 1}")
+    with pytest.raises(StoreError, match="newer hulc2-app"):
+        AnnotationStore(moved / "annotations.sqlite3")

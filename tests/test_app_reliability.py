@@ -91,12 +91,12 @@ def test_a_damaged_file_is_skipped_by_the_batch_commands(recorded, second, tmp_p
 def test_auto_annotation_never_spans_a_dropped_stretch(second, tmp_path):
     from hulc2_app.record.recovery import recover
 
-    recovered = Path(recover(_flipped(second, tmp_path, chunk=4, name="gap")).recovered)
+    recovered = Path(recover(_flipped(second, tmp_path, chunk=2, name="gap")).recovered)
     store = AnnotationStore(tmp_path / "annotations.sqlite3")
-    auto_annotate(tmp_path, store, fraction=1.0, seed=0, window_range=(8, 16), max_tries_per_window=3)
+    auto_annotate(tmp_path, store, fraction=0.05, seed=0, window_range=(2, 140), oversample=40)
     windows = store.windows()
-    assert windows and all(not (w.start_frame <= 59 < w.end_frame) for w in windows)
-    assert inspect(recovered).jumps == [59]
+    assert windows and all(not (w.start_frame <= 29 < w.end_frame) for w in windows)
+    assert inspect(recovered).jumps == [29]
     np.testing.assert_equal(len(windows), len({(w.start_frame, w.end_frame) for w in windows}))
 
 

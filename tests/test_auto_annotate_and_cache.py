@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 
-from hulc2_app.annotate.auto import auto_annotate
+from hulc2_app.annotate.auto import WINDOW_RANGE, auto_annotate
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.record.cache import CacheConfig, build_cache
 from hulc2_app.record.reader import Recording
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.tasks.catalog import get_task
-from hulc2_app.tasks.oracle import task_done
+from hulc2_app.tasks.oracle import detect, task_done
 from hulc2_app.tasks.play import scripted_play
 from hulc2_app.tasks.symbolic import snapshot
 
@@ -29,18 +29,25 @@ def test_auto_annotation_labels_windows_the_oracle_confirms(folder, physics_env)
     windows = store.windows()
     assert len(windows) == report.added == 12  # 1% of the frames
     recordings = store.recordings()
+    lo, hi = WINDOW_RANGE
     for w in windows:
-        assert 32 <= w.length <= 64 and w.source == "auto"
+        assert lo <= w.length <= hi and w.source == "auto"
         task = get_task(w.task)
         assert w.text in task.train
         with Recording(recordings[w.recording_id]["path"]) as rec:
             start, end = rec.frame(w.start_frame, images=False), rec.frame(w.end_frame, images=False)
+            before = rec.frame(w.end_frame - 1, images=False)
         physics_env.set_state(start["state"])
         first = snapshot(physics_env)
         physics_env.set_state(end["state"])
         assert task_done(task, first, snapshot(physics_env))
+        physics_env.set_state(before["state"])
+        assert not detect(first, snapshot(physics_env)), "a window ends the frame its task is first seen done"
+    assert len({(w.task, w.recording_id, w.end_frame) for w in windows}) == len(windows), "one window per task done"
     again = auto_annotate(folder, store, fraction=0.01, seed=1)
-    assert len(store.windows()) == 12 + again.added
+    assert again.added == 0 and len(store.windows()) == 12, "running again tops up to the share, it does not add it twice"
+    more = auto_annotate(folder, store, fraction=0.015, seed=1)
+    assert len(store.windows()) == 12 + more.added and more.added > 0
 
 
 def test_cache_holds_the_decoded_frames_per_settings(folder, tmp_path):

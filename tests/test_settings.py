@@ -16,10 +16,11 @@ DEMO = Path(__file__).resolve().parents[1] / "models" / "demo-affordance"
 
 
 def _train_parser():
-    """The argument parser of `hulc2-app train`, as the command line builds it."""
+    """The argument parser of `hulc2-app train affordance`, as the command line builds it."""
     from hulc2_app.cli import _parser
 
-    return _parser()[0]._subparsers._group_actions[0].choices["train"]
+    train = _parser()[0]._subparsers._group_actions[0].choices["train"]
+    return train._subparsers._group_actions[0].choices["affordance"]
 
 
 def test_the_decoder_follows_the_width():
@@ -83,11 +84,16 @@ def test_the_job_runner_passes_the_settings_as_the_command_line_reads_them():
                 "val_fraction": 0.45, "colour_swap": 0.0, "depth_head": "reference", "device": "cpu"}
     argv = TrainOptions("recs", "models/x", settings=settings).argv()
     assert argv[argv.index("train"):argv.index("train") + 3] == ["train", "affordance", "--json"]
-    args = _train_parser().parse_args(argv[argv.index("affordance"):])
+    args = _train_parser().parse_args(argv[argv.index("affordance") + 1:])
     assert values_from(args, TrainConfig, AffordanceConfig) == {**values_from(_train_parser().parse_args(
-        ["affordance"]), TrainConfig, AffordanceConfig), **settings}
+        []), TrainConfig, AffordanceConfig), **settings}
     with pytest.raises(ConfigError, match="width must be"):
         TrainOptions("recs", "models/x", settings={"width": 1000})
+    policy = TrainOptions("recs", "models/p", kind="policy", settings={"obs": "state", "minutes": 5.0}).argv()
+    assert policy[policy.index("train"):policy.index("train") + 3] == ["train", "policy", "--json"]
+    assert policy[policy.index("--obs") + 1] == "state" and policy[policy.index("--minutes") + 1] == "5.0"
+    with pytest.raises(ConfigError, match="lr must be"):
+        TrainOptions("recs", "models/p", kind="policy", settings={"lr": float("nan")})
     with pytest.raises(ConfigError, match="no model kind"):
         TrainOptions("recs", "models/x", kind="planner")
 
@@ -97,11 +103,11 @@ def test_the_command_line_refuses_a_bad_setting_in_one_line(tmp_path, capsys):
 
     assert main(["train", "affordance", "--recordings", str(tmp_path), "--data-fraction", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["hulc2-app train: --data-fraction: data fraction must be a finite number in (0, 1], not 2.0"]
+    assert err == ["hulc2-app train affordance: --data-fraction: data fraction must be a finite number in (0, 1], not 2.0"]
 
 
 def test_existing_checkpoints_still_describe_their_model():
     saved = json.loads((DEMO / "config.json").read_text())
     config = AffordanceConfig(**saved["model"])
     assert config == AffordanceConfig(), "the demo checkpoint is today's default model"
-    assert TrainConfig(**{**saved["train"], "model": config}).minutes == 30.0
+    assert TrainConfig(**{**saved["train"], "model": config}).epochs == saved["train"]["epochs"]

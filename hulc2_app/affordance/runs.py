@@ -26,6 +26,9 @@ FORMAT_VERSION = 1
 ACTIVE_FILE = "active.json"
 
 
+KIND = "affordance"  # config.json's "kind": models/ also holds policies and their encoders
+
+
 class CheckpointError(Hulc2Error, RuntimeError):
     """A checkpoint folder that cannot be used; the message says why."""
 
@@ -40,7 +43,7 @@ def read_config(folder: str | Path) -> dict:
         meta = json.loads(config_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{config_path} is not valid JSON ({exc}); retrain the run") from None
-    if not isinstance(meta, dict) or meta.get("kind") != "affordance" or meta.get("format_version") != FORMAT_VERSION:
+    if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("format_version") != FORMAT_VERSION:
         version = meta.get("format_version") if isinstance(meta, dict) else None
         raise CheckpointError(
             f"{folder} was written by another version (format {version!r}, this app reads {FORMAT_VERSION}); "
@@ -152,11 +155,13 @@ def read_run(folder: str | Path) -> Run:
 
 
 def list_runs(models_dir: str | Path) -> list[Run]:
-    """Every run folder (one with a config.json), newest first."""
+    """Every affordance run folder (one with a config.json not of another model kind: the policy's and its
+    encoders' runs share models/), newest first."""
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         return []
-    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / CONFIG).exists()]
+    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / CONFIG).exists()
+            and (read_json(p / CONFIG) or {}).get("kind", KIND) == KIND]
     return sorted(runs, key=lambda r: r.modified, reverse=True)
 
 

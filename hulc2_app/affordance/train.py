@@ -27,7 +27,7 @@ from hulc2_app.affordance.counterfactual import counterfactuals
 from hulc2_app.affordance.dataset import AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
 from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
-from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.distributed import Runtime
 from hulc2_app.training.events import EventLog
@@ -183,12 +183,11 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
     run = RunFolder(out) if runtime.is_main else None
     events = EventLog(log if runtime.is_main else None)
     if run is not None:
-        run.write_config({"format_version": FORMAT_VERSION, "kind": "affordance", "language_model": language_model,
+        run.write_config({"format_version": FORMAT_VERSION, "kind": KIND, "language_model": language_model,
                           "depth_mean": depth_mean, "depth_std": depth_std, "train": asdict(config),
                           "model": config.model.to_dict(), "train_samples": len(data.train),
                           "val_samples": len(data.val), "device": str(runtime.device),
                           "processes": runtime.world_size})
-    best: dict = {}
     steps_per_epoch = max(1, len(data.train) // config.batch_size)
     total = config.epochs * steps_per_epoch
     budget = Budget(total, config.minutes)
@@ -229,14 +228,11 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
                            "elapsed_s": budget.elapsed_s}
                 eval_s = time.perf_counter() - eval_started
                 metrics["score"] = selection_score(metrics, config)
-                run.add_evaluation(metrics)
+                run.evaluated(metrics, "score", lambda path: save_weights(model, path))
                 events.evaluation(metrics)
-                if not best or metrics["score"] < best["score"]:
-                    best = metrics
-                    run.keep(metrics, lambda path: save_weights(model, path))
             if over:
                 break
     finally:
         if run is not None:
             run.close()
-    return best
+    return run.best if run is not None else {}  # ranks other than 0 keep no run folder

@@ -1,12 +1,28 @@
-"""Auto-annotation: sample windows across recordings, keep those in which the oracle sees a task done.
+"""Auto-annotation: language windows over play, each ending where the oracle first sees a task done.
 
-The oracle judges each window from the recorded MuJoCo states at its first and last frame (restored
-in a physics-only environment), so teleop recordings are labelled the same way as scripted ones.
+The oracle judges a window from the recorded MuJoCo states at its first and last frame (restored in a
+physics-only environment), so teleop recordings are labelled the same way as scripted ones. How windows
+are chosen, and why:
+
+- A window starts at a random frame and ends at the first frame from which the oracle sees a task done
+  since the start; none is taken if that is sooner than `window_range[0]` frames (the task was under
+  way at the start) or nothing is done within `window_range[1]` frames. So a window ends the moment its
+  task is done (what a rollout is judged on) and, whenever its start falls before the task began,
+  covers the whole task from the arm's approach on: its length is the task's own, not a fixed size.
+  The longest range is set by the slowest skill plus room to start before it.
+- Each finished task (its end frame) gives at most one window, from the earliest of the random starts
+  that led to it (the likeliest to hold the whole task), and the windows kept are chosen so that tasks
+  with the fewest windows in the whole store come first: a 1% annotation covers every task, not mostly
+  the frequent ones.
+- A recording gets round(fraction x frames) windows in all: running again tops it up, it does not add
+  the same share twice.
+
 Kept windows get one of the task's training paraphrases; the held-out paraphrases stay unseen.
 """
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +35,10 @@ from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.schemas import FINAL_SUFFIX
 
 CALVIN_FRACTION = DATA.annotate_fraction
-WINDOW_RANGE = (32, 64)
+WINDOW_RANGE = (24, 192)  # frames at 15 Hz: 1.6 s (a button press) to 12.8 s (the slowest skill with a lead-in)
+# random starts drawn per window wanted: most give none (no task, or one under way), the rest leave room
+# to choose the rarest tasks
+OVERSAMPLE = 10
 
 
 @dataclass
@@ -48,58 +67,94 @@ def scan(directory: str | Path, store: AnnotationStore) -> tuple[list[RecordingS
     return valid, skipped
 
 
-def _states(path: str) -> np.ndarray:
+def _snapshots(path: str, env) -> list:
+    """The oracle's view (symbolic.Snapshot) of every frame of a recording, from its recorded states."""
+    from hulc2_app.tasks.symbolic import snapshot
+
+    snapshots = []
     with Recording(path) as recording:
-        return np.stack([f["state"] for f in recording.iter_frames(images=False)])
+        for frame in recording.iter_frames(images=False):
+            env.set_state(frame["state"])
+            snapshots.append(snapshot(env))
+    return snapshots
+
+
+def _candidates(snapshots: list, jumps: list[int], count: int, window_range: tuple[int, int],
+                rng: np.random.Generator) -> list[tuple[int, int, str]]:
+    """(start, end, task) windows from random starts, each ending where a task is first seen done; one per
+    (task, end frame), from the earliest start that led to it, none across a stretch of lost frames."""
+    from hulc2_app.tasks.oracle import detect
+
+    lo, hi = window_range
+    frames = len(snapshots)
+    found: dict[tuple[str, int], tuple[int, int, str]] = {}
+    for start in rng.integers(0, frames - lo, size=count):
+        start = int(start)
+        stop = min(frames - 1, start + hi - 1, *(j for j in jumps if j >= start))  # a window ends before a gap
+        for end in range(start + 1, stop + 1):
+            done = detect(snapshots[start], snapshots[end])
+            if done:
+                if end - start + 1 >= lo:  # shorter: the task was under way at the start
+                    task = done[int(rng.integers(len(done)))]
+                    if (task, end) not in found or start < found[task, end][0]:
+                        found[task, end] = (start, end, task)  # the earliest start: most likely before the task
+                break
+    return list(found.values())
+
+
+def _rarest_first(candidates: list[tuple[int, int, str]], wanted: int, counts: collections.Counter[str],
+                  rng: np.random.Generator) -> list[tuple[int, int, str]]:
+    """Up to wanted candidates, each time one of the task with the fewest windows so far (counts is updated)."""
+    by_task: dict[str, list] = collections.defaultdict(list)
+    for index in rng.permutation(len(candidates)):
+        by_task[candidates[index][2]].append(candidates[index])
+    chosen = []
+    while len(chosen) < wanted and by_task:
+        fewest = min(counts[task] for task in by_task)
+        tasks = sorted(task for task in by_task if counts[task] == fewest)
+        task = tasks[int(rng.integers(len(tasks)))]
+        chosen.append(by_task[task].pop())
+        counts[task] += 1
+        if not by_task[task]:
+            del by_task[task]
+    return chosen
 
 
 def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float = CALVIN_FRACTION, seed: int = 0,
-                  window_range: tuple[int, int] = WINDOW_RANGE, max_tries_per_window: int = 30) -> AutoReport:
-    """Add about fraction x frames oracle-checked windows to the store, spread over the recordings."""
+                  window_range: tuple[int, int] = WINDOW_RANGE, oversample: int = OVERSAMPLE) -> AutoReport:
+    """Top each recording up to about fraction x frames oracle-checked windows, the rarest tasks first."""
     if not 0 < fraction <= 1:
         raise AnnotationError(f"the share of frames to annotate must be in (0, 1] (CALVIN's is 0.01), got {fraction}")
+    lo, hi = window_range
+    if not 2 <= lo <= hi:
+        raise AnnotationError(f"a window range must run from at least 2 frames to no less than that, not {window_range}")
     from hulc2_app.sim.env import PlayTableEnv
     from hulc2_app.tasks.catalog import get_task
-    from hulc2_app.tasks.oracle import detect
-    from hulc2_app.tasks.symbolic import snapshot
 
     rng = np.random.default_rng(seed)
     summaries, skipped = scan(directory, store)
     report = AutoReport(recordings=len(summaries), frames=sum(s.frames for s in summaries), skipped=skipped)
+    counts = collections.Counter(w.task for w in store.windows() if w.task)
     env = None
-    lo, hi = window_range
     for summary in summaries:
-        if summary.frames <= hi:
+        existing = store.windows(summary.recording_id)
+        wanted = max(1, int(round(fraction * summary.frames))) - len(existing)
+        if summary.frames <= lo or wanted <= 0:
             continue
         env = env or PlayTableEnv(SimConfig(render=False))
         try:
-            states = _states(summary.path)
+            snapshots = _snapshots(summary.path, env)
         except (RecordingError, OSError) as exc:  # damage inside the file: the rest of the batch goes on
             report.skipped.append(f"{summary.path}: {exc}")
             continue
-        wanted = max(1, int(round(fraction * summary.frames)))
-        existing = {(w.start_frame, w.end_frame) for w in store.windows(summary.recording_id)}
-        added = 0
-        for _ in range(wanted * max_tries_per_window):
-            if added >= wanted:
-                break
-            length = int(rng.integers(lo, hi + 1))
-            start = int(rng.integers(0, summary.frames - length))
-            end = start + length - 1
-            if (start, end) in existing or any(start <= j < end for j in summary.jumps):
-                continue
-            report.candidates += 1
-            env.set_state(states[start])
-            first = snapshot(env)
-            env.set_state(states[end])
-            done = detect(first, snapshot(env))
-            if not done:
-                continue
-            task = get_task(done[int(rng.integers(len(done)))])
+        taken = {(w.start_frame, w.end_frame) for w in existing}
+        candidates = [c for c in _candidates(snapshots, summary.jumps, wanted * oversample, window_range, rng)
+                      if c[:2] not in taken]
+        report.candidates += len(candidates)
+        for start, end, name in _rarest_first(candidates, wanted, counts, rng):
+            task = get_task(name)
             text = task.train[int(rng.integers(len(task.train)))]
             store.add(summary.recording_id, start, end, text, task=task.name, source="auto")
-            existing.add((start, end))
-            added += 1
+            report.added += 1
             report.per_task[task.name] = report.per_task.get(task.name, 0) + 1
-        report.added += added
     return report

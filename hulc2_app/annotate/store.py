@@ -3,15 +3,19 @@
 Every call opens its own connection, so several processes (the UI, `annotate auto`, a notebook)
 can write at once; WAL and a busy timeout serialise them without losing rows. A damaged database file
 is refused with StoreError and never written to: what to salvage from it is the user's decision.
+Recording paths are stored relative to the database's folder, so a recordings folder moved or copied
+with its database keeps its annotations (stores of schema version 0 held the paths as given: opening
+one converts them). The schema version is SQLite's user_version; a newer one is refused.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sqlite3
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +25,7 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
 
 SOURCES = ("human", "auto")
+SCHEMA_VERSION = 1  # 1: recording paths relative to the database's folder
 # SQLite's primary error codes that say the file cannot be reached or written now, not that its content is bad.
 _NOT_THE_CONTENT = {sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED, sqlite3.SQLITE_PERM, sqlite3.SQLITE_READONLY,
                     sqlite3.SQLITE_CANTOPEN, sqlite3.SQLITE_IOERR, sqlite3.SQLITE_FULL}
@@ -57,6 +62,15 @@ class StoreError(AnnotationError):
     the file and what to do. An AnnotationError, so whatever reports refused annotations reports it too."""
 
 
+def _found(stored: str, folder: Path) -> Path:
+    """Where a version-0 store's recording is now: its path as stored (relative to the working folder then),
+    else a file of that name beside the database (the folder was moved), else the stored path unchanged."""
+    path = Path(stored)
+    if not path.exists() and (folder / path.name).exists():
+        return folder / path.name
+    return path
+
+
 @dataclass(frozen=True)
 class Window:
     """A language-annotated window: frames start_frame..end_frame inclusive."""
@@ -88,6 +102,36 @@ class AnnotationStore:
             if conn.execute("PRAGMA quick_check(1)").fetchone()[0] != "ok":  # its text lists pages
                 raise StoreError(self._unreadable("database disk image is malformed"))
             conn.executescript(_SCHEMA)
+            self._migrate(conn)
+
+    def _migrate(self, conn: sqlite3.Connection) -> None:
+        """Bring a store of an older schema to this one; refuse a newer one (it may hold what this app cannot
+        keep)."""
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{self.path} was written by a newer hulc2-app (annotation schema {version}, this one "
+                             f"reads up to {SCHEMA_VERSION}); update hulc2-app to use it")
+        if version == SCHEMA_VERSION:
+            return
+        conn.execute("BEGIN IMMEDIATE")  # one process migrates; the others then see the new version
+        try:
+            if conn.execute("PRAGMA user_version").fetchone()[0] < SCHEMA_VERSION:
+                for recording_id, stored in conn.execute("SELECT id, path FROM recordings").fetchall():
+                    conn.execute("UPDATE recordings SET path=? WHERE id=?",
+                                 (self._relative(_found(stored, self.path.parent)), recording_id))
+                conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+
+    def _relative(self, path: str | Path) -> str:
+        """How a recording's path is stored: relative to the database's folder."""
+        return os.path.relpath(Path(path).absolute(), self.path.parent.absolute())
+
+    def _resolve(self, stored: str) -> str:
+        """A stored path as a usable one (relative paths are from the database's folder)."""
+        return str(self.path.parent / stored)
 
     @contextlib.contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
@@ -126,13 +170,13 @@ class AnnotationStore:
             conn.execute(
                 "INSERT INTO recordings (id, path, frames, control_hz, registered) VALUES (?, ?, ?, ?, ?) "
                 "ON CONFLICT(id) DO UPDATE SET path=excluded.path, frames=excluded.frames, control_hz=excluded.control_hz",
-                (recording_id, str(path), int(frames), float(control_hz), time.time()),
+                (recording_id, self._relative(path), int(frames), float(control_hz), time.time()),
             )
 
     def recordings(self) -> dict[str, dict]:
         with self._connect() as conn:
             rows = conn.execute("SELECT id, path, frames, control_hz FROM recordings ORDER BY id").fetchall()
-        return {r[0]: {"path": r[1], "frames": r[2], "control_hz": r[3]} for r in rows}
+        return {r[0]: {"path": self._resolve(r[1]), "frames": r[2], "control_hz": r[3]} for r in rows}
 
     # ---------------------------------------------------------------- windows
     def _validate(self, conn: sqlite3.Connection, recording_id: str, start: int, end: int, text: str,
@@ -224,8 +268,9 @@ class AnnotationStore:
             return [Window(*r) for r in conn.execute(query + " ORDER BY recording_id, start_frame, id", args)]
 
     # ---------------------------------------------------------------- statistics and export
-    def coverage(self, recording_id: str | None = None) -> dict:
-        """Windows versus frames (CALVIN's "1%" is windows ~ 1% of frames), share of frames covered, per task."""
+    def coverage(self, recording_id: str | None = None, tasks: Iterable[str] = ()) -> dict:
+        """Windows versus frames (CALVIN's "1%" is windows ~ 1% of frames), share of frames covered, and windows
+        per task, in all and per hour of recording (tasks: names listed even without windows)."""
         recordings = self.recordings()
         if recording_id is not None:
             if recording_id not in recordings:
@@ -240,9 +285,10 @@ class AnnotationStore:
                 if w.recording_id == rid:
                     mask[w.start_frame:w.end_frame + 1] = True
             covered += int(mask.sum())
-        per_task: dict[str, int] = {}
+        per_task: dict[str, int] = dict.fromkeys(tasks, 0)
         for w in windows:
             per_task[w.task or "(none)"] = per_task.get(w.task or "(none)", 0) + 1
+        hours = sum(r["frames"] / r["control_hz"] for r in recordings.values() if r["control_hz"] > 0) / 3600
         return {
             "recordings": len(recordings),
             "frames": frames,
@@ -250,7 +296,9 @@ class AnnotationStore:
             "windows_per_frame": len(windows) / frames if frames else 0.0,
             "frames_covered": covered,
             "share_covered": covered / frames if frames else 0.0,
+            "hours": hours,
             "per_task": dict(sorted(per_task.items())),
+            "per_task_per_hour": {t: n / hours for t, n in sorted(per_task.items())} if hours else {},
             "per_source": {s: sum(w.source == s for w in windows) for s in SOURCES},
         }
 

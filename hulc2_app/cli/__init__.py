@@ -15,23 +15,32 @@ from collections.abc import Sequence
 # any command module imports MuJoCo.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from hulc2_app.cli import affordance, data, serve, sim  # noqa: E402
+from hulc2_app.cli import affordance, data, policy, serve, sim  # noqa: E402
 from hulc2_app.cli.common import Handler  # noqa: E402
 from hulc2_app.errors import Hulc2Error  # noqa: E402
 
-_GROUPS = (serve, sim, data, affordance)
+_GROUPS = (serve, sim, data, affordance, policy)
 
 
 def _parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     parser = argparse.ArgumentParser(prog="hulc2-app", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command")
     handlers: dict[str, Handler] = {}
+    kinds: dict[str, tuple[argparse._SubParsersAction, dict[str, Handler]]] = {}
 
-    def add(name: str, help_text: str, handler: Handler) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
+    def add(name: str, help_text: str, handler: Handler, kind: str | None = None) -> argparse.ArgumentParser:
+        if kind is None:
+            p = sub.add_parser(name, help=help_text, description=help_text)
+            handlers[name] = handler
+        else:  # `train affordance`, `train policy`: one command, a sub-command per model kind
+            if name not in kinds:
+                group = sub.add_parser(name, help=f"{name} a model (see `{name} KIND --help`)")
+                kinds[name] = (group.add_subparsers(dest="kind", required=True, metavar="KIND"), {})
+                handlers[name] = lambda args, of=kinds[name][1]: of[args.kind](args)
+            p = kinds[name][0].add_parser(kind, help=help_text, description=help_text)
+            kinds[name][1][kind] = handler
         p.add_argument("--json", action="store_true", help="print the result as JSON")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
-        handlers[name] = handler
         return p
 
     for group in _GROUPS:
@@ -52,9 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = ["serve", *argv]  # serve is the default command: `hulc2-app --port 9000`
     parser, handlers = _parser()
     args = parser.parse_args(argv)
-    command = args.command
+    command = " ".join(filter(None, (args.command, getattr(args, "kind", None))))  # "train policy"
     try:
-        result = handlers[command](args)
+        result = handlers[args.command](args)
     except Hulc2Error as exc:  # bad input, a bad file, a refused action: the message says what to do
         print(f"hulc2-app {command}: {exc}", file=sys.stderr)
         return 2

@@ -98,20 +98,17 @@ def _predict(args: argparse.Namespace) -> dict:
 
 def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
-    p = add("train", "train a model from the recordings (affordance)", _train)
-    p.add_argument("what", choices=("affordance",))
+    p = add("train", "train the affordance model from the recordings", _train, kind="affordance")
     p.add_argument("--recordings", default=FOLDERS.recordings)
     p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
     add_arguments(p, TrainConfig, AffordanceConfig)  # the settings' flags, defaults and help (affordance/config.py)
-    p = add("evaluate", "a trained model's validation errors and language check (affordance)", _evaluate)
-    p.add_argument("what", choices=("affordance",))
+    p = add("evaluate", "an affordance model's validation errors and language check", _evaluate, kind="affordance")
     p.add_argument("--checkpoint", required=True, help="run folder from `train affordance`")
     p.add_argument("--recordings", default=FOLDERS.recordings, help="its recordings (--unseen: others)")
     p.add_argument("--no-language", action="store_true", help="skip the red/blue block language check")
     p.add_argument("--unseen", action="store_true",
                    help="the recordings were never trained on (another collection): measure on all their frames")
-    p = add("predict", "run a trained model on a recorded frame (affordance)", _predict)
-    p.add_argument("what", choices=("affordance",))
+    p = add("predict", "run an affordance model on a recorded frame", _predict, kind="affordance")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--recording", required=True)
     p.add_argument("--frame", type=int, required=True)

@@ -9,7 +9,9 @@ from typing import Any
 from hulc2_app.errors import Hulc2Error
 
 Handler = Callable[[argparse.Namespace], Any]
-AddCommand = Callable[[str, str, Handler], argparse.ArgumentParser]
+# add(command, help, handler) registers a command; add(command, help, handler, kind) one model kind's
+# sub-command of it (`train affordance`); either returns the parser to add arguments to.
+AddCommand = Callable[..., argparse.ArgumentParser]
 
 
 class UsageError(Hulc2Error):

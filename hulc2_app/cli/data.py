@@ -60,7 +60,9 @@ def _annotate(args: argparse.Namespace) -> dict:
             raise UsageError(str(exc)) from None
     scan(args.recordings, store)
     if args.action == "stats":
-        return store.coverage()
+        from hulc2_app.tasks.catalog import TASKS
+
+        return store.coverage(tasks=TASKS)
     if not args.out:
         raise UsageError("annotate export needs --out PATH")
     path = store.export_calvin(args.out) if args.format == "calvin" else store.export_json(args.out)

@@ -32,6 +32,11 @@ class Chain:
     tasks: list[str]
 
 
+def feasible(state: SymbolicState, exclude_categories: Collection[str] = ()) -> list[Task]:
+    """The catalog tasks whose preconditions hold in the state, outside the excluded categories."""
+    return [t for t in CATALOG if t.category not in exclude_categories and satisfied(state, t.requires)]
+
+
 def choose_task(rng: np.random.Generator, state: SymbolicState,
                 exclude_categories: Collection[str] = ()) -> Task | None:
     """A random task whose preconditions hold: a category uniformly, then a task in it (None: nothing).
@@ -39,7 +44,7 @@ def choose_task(rng: np.random.Generator, state: SymbolicState,
     Category first, so that categories with many tasks (lift: 15) do not dominate; play and chains both
     draw their next task here.
     """
-    options = [t for t in CATALOG if t.category not in exclude_categories and satisfied(state, t.requires)]
+    options = feasible(state, exclude_categories)
     if not options:
         return None
     categories = [c for c in CATEGORIES if any(t.category == c for t in options)]

@@ -1,26 +1,35 @@
-"""Reset-free scripted play: random feasible tasks one after another, with noise and idle motion.
+"""Reset-free scripted play: feasible tasks one after another, with noise, idle motion and rests.
 
 This is what `hulc2-app play` runs and what scripted recordings are made of. Every task's start
 and end step and the oracle's verdict are logged, as a teleoperator's session would be annotated.
+A policy learns from this data what it is evaluated on, so play is shaped for that: the next task is
+drawn favouring those done least so far (every task gets data, not only the easy ones), and between
+tasks the arm now and then rests at its home pose or near it (every evaluation starts there; without
+rests no window of play would start where a rollout does) or wanders, so tasks start from many poses.
 """
 
 from __future__ import annotations
 
+import collections
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
 from hulc2_app.agent.rollout import StepHook
 from hulc2_app.config import PlayConfig
 from hulc2_app.sim import layout
+from hulc2_app.sim.controller import HOME_ARM_Q
 from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.sim.rotations import yaw_of
 from hulc2_app.tasks import skills
-from hulc2_app.tasks.chains import choose_task
+from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.chains import feasible
 from hulc2_app.tasks.expert import run_task
-from hulc2_app.tasks.symbolic import SymbolicState, snapshot, symbolic
-from hulc2_app.tasks.waypoints import follow
+from hulc2_app.tasks.symbolic import SymbolicState, apply_effects, snapshot, symbolic
+from hulc2_app.tasks.waypoints import Waypoint, follow
 
 
 @dataclass
@@ -80,17 +89,27 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
         if on_step is not None:
             on_step(action, obs, info)
 
+    counts: collections.Counter[str] = collections.Counter()  # attempts per task: what is under-represented
     while report.steps < steps:
         state = symbolic(snapshot(env))
-        task = choose_task(rng, state)
-        if task is None or rng.random() < config.idle_probability:
-            _loose_motion(env, rng, state, task is None, steps - report.steps, count)
+        move = choose_move(rng, state, counts, config)
+        interlude = rng.random()
+        if move == SET_DOWN:
+            _move(env, skills.set_down(env, state.held, rng), steps - report.steps, count)
             continue
+        if move is None or interlude < config.idle_probability:
+            _move(env, skills.idle(env, rng), steps - report.steps, count)
+            continue
+        if state.held is None and interlude < config.idle_probability + config.rest_probability:
+            _move(env, _rest(env, rng, config), steps - report.steps, count)
+            continue
+        task = move
         start = report.steps
         # Play is data, not evaluation: the skill goes on past success (release, rise) so the next
         # task starts from rest, as a teleoperator would; the event still says whether it was done.
         run = run_task(env, task, config.waypoint_noise, rng,
                        max_steps=min(config.max_task_steps, steps - report.steps), on_step=count, finish=True)
+        counts[task.name] += 1
         event = PlayEvent(task.name, start, report.steps, bool(run.success))
         report.events.append(event)
         if on_event is not None:
@@ -101,13 +120,64 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
     return report
 
 
-def _loose_motion(env: PlayTableEnv, rng: np.random.Generator, state: SymbolicState, stuck: bool,
-                  budget: int, count: StepHook) -> None:
-    """Idle wandering; when nothing is feasible with a block in hand, set it down on the table."""
-    if stuck and state.held is not None:
-        waypoints = skills.set_down(env, state.held, rng)
-    else:
-        waypoints = skills.idle(env, rng)
+SET_DOWN = "set_down"  # the move of play that is no catalog task: the held block put down on the table
+Move = Task | Literal["set_down"]
+
+
+def choose_move(rng: np.random.Generator, state: SymbolicState, counts: collections.Counter[str],
+                config: PlayConfig = PlayConfig()) -> Move | None:
+    """The next move of play: a feasible task, drawn favouring the tasks done least so far and those that
+    open the way to them, or, with a block in hand, setting it down on the table (where rotating, pushing,
+    stacking and lifting from the table need blocks). None: nothing is possible (the hand is empty and
+    no task's preconditions hold)."""
+    moves = _moves(state)
+    if not moves:
+        return None
+    need = np.array([_need(after, move, counts, config.lookahead, config.lookahead_discount)
+                     for move, after in moves]) ** config.balance_sharpness + 1e-12
+    return moves[int(rng.choice(len(moves), p=need / need.sum()))][0]
+
+
+def _moves(state: SymbolicState) -> list[tuple[Move, SymbolicState]]:
+    """Each possible move and the symbolic state it leaves."""
+    moves: list[tuple[Move, SymbolicState]] = [(t, apply_effects(state, t.effects)) for t in feasible(state)]
+    if state.held is not None:
+        block = state.held
+        moves.append((SET_DOWN, replace(state, held=None, location={**state.location, block: "table"},
+                                        room={**state.room, block: {1: True, -1: True}})))
+    return moves
+
+
+def _need(after: SymbolicState, move: Move, counts: collections.Counter[str], depth: int, discount: float) -> float:
+    """How much a move serves the tasks done least: a task's own need is 1 / (1 + its count); a move's is
+    the larger of that and, discounted, the need of the best move it makes possible within depth more."""
+    own = 0.0 if move == SET_DOWN else 1.0 / (1 + counts[move.name])
+    if depth == 0:
+        return own
+    later = [_need(next_state, next_move, counts, depth - 1, discount) for next_move, next_state in _moves(after)
+             if next_move is not move]
+    return max(own, discount * max(later, default=0.0))
+
+
+def home_pose(env: PlayTableEnv) -> tuple[np.ndarray, float]:
+    """The TCP position and hand yaw of the robot's home posture, where resets and evaluations start."""
+    pos, rot = env.controller.tcp_pose(HOME_ARM_Q)
+    return pos, yaw_of(rot)
+
+
+def _rest(env: PlayTableEnv, rng: np.random.Generator, config: PlayConfig) -> Iterator[Waypoint]:
+    """Up, then to the home pose or a neutral pose near it, and a pause there (a teleoperator's rest)."""
+    yield from skills.rise(env)
+    pos, yaw = home_pose(env)
+    if rng.random() >= config.home_share:
+        pos = pos + rng.uniform(-1.0, 1.0, 3) * config.neutral_spread
+        yaw += float(rng.uniform(-0.4, 0.4))
+    yield Waypoint(pos, yaw, env.gripper_command, tolerance=0.01, speed=float(rng.uniform(0.4, 0.8)),
+                   wait=int(rng.integers(*config.rest_steps)))
+
+
+def _move(env: PlayTableEnv, waypoints: Iterator[Waypoint], budget: int, count: StepHook) -> None:
+    """Follow the waypoints for at most budget steps, counting each step."""
     for n, action in enumerate(follow(env, waypoints)):
         if n >= budget:
             break

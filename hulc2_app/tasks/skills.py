@@ -21,6 +21,7 @@ from hulc2_app.tasks.symbolic import snapshot, stack_base, stack_top, symbolic
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, YAW_PREFERRED, Waypoint, unwrap_yaw
 
 SAFE_Z = 0.22  # transit height: a held block clears the door knob and the cabinet
+HOVER = 0.05  # m above the release height where placing hands over (the HULC++ approach offset's height)
 OPEN, CLOSED = 1.0, -1.0
 
 # A task kind's skill: called with the env, the task's params as keywords, then noise and rng.
@@ -87,7 +88,7 @@ def _clamp_yaw(yaw: float) -> float:
 
 def pick(env: PlayTableEnv, block: str, noise: float = 0.0, rng: np.random.Generator | None = None,
          lift: float = 0.12, yaw: float | None = None) -> Iterator[Waypoint]:
-    """Grasp a block across its 4 cm side and lift it."""
+    """Grasp a block across its 4 cm side and lift it; the approach ends 6 cm above it."""
     yield from rise(env)
     pos, rot = env.block_pose(block)
     grasp_yaw = _grasp_yaws(yaw_of(rot))[0] if yaw is None else yaw
@@ -95,7 +96,7 @@ def pick(env: PlayTableEnv, block: str, noise: float = 0.0, rng: np.random.Gener
     above[2] = SAFE_Z
     yield Waypoint(above, grasp_yaw, OPEN, tolerance=0.02)
     pos, rot = env.block_pose(block)  # it may have been nudged; aim at where it is now
-    yield Waypoint([pos[0], pos[1], pos[2] + 0.06], grasp_yaw, OPEN, tolerance=0.008)
+    yield Waypoint([pos[0], pos[1], pos[2] + 0.06], grasp_yaw, OPEN, tolerance=0.008, handover=True)
     yield Waypoint([pos[0], pos[1], pos[2] - 0.004], grasp_yaw, OPEN, tolerance=0.006, speed=0.35)
     yield Waypoint([pos[0], pos[1], pos[2] - 0.004], grasp_yaw, CLOSED, wait=7)
     yield Waypoint([pos[0], pos[1], pos[2] + lift], grasp_yaw, CLOSED, tolerance=0.015, speed=0.4)
@@ -132,10 +133,18 @@ def free_spot(env: PlayTableEnv, surface: str, block: str, rng: np.random.Genera
     raise SkillError(f"no free spot left on the {surface}")
 
 
-def put_down(env: PlayTableEnv, block: str, target_xy: np.ndarray, support_z: float, yaw: float) -> Iterator[Waypoint]:
-    """Carry the held block over a point, lower it onto a support at support_z, release, rise."""
+def put_down(env: PlayTableEnv, block: str, target_xy: np.ndarray, support_z: float, yaw: float,
+             handover: bool = False) -> Iterator[Waypoint]:
+    """Carry the held block over a point, lower it onto a support at support_z, release, rise.
+
+    handover: the task is the putting down (place, stack), so its approach ends HOVER above the release
+    height, on the way down; setting a block down before another task has no handover of its own.
+    """
     half_z = layout.BLOCK_HALF[block][2]
     yield Waypoint([target_xy[0], target_xy[1], SAFE_Z], yaw, CLOSED, tolerance=0.02)
+    if handover:
+        hover = support_z + half_z + 0.012 + HOVER
+        yield Waypoint([target_xy[0], target_xy[1], hover], yaw, CLOSED, tolerance=0.01, speed=0.35, handover=True)
     yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.012], yaw, CLOSED, tolerance=0.008, speed=0.35)
     yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.012], yaw, OPEN, wait=5)
     yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.10], yaw, OPEN, tolerance=0.02)
@@ -157,7 +166,7 @@ def place(env: PlayTableEnv, surface: str, noise: float = 0.0, rng: np.random.Ge
     yaw = _hand_yaw(env)
     if layout.REGIONS[surface].yaw_range < np.pi / 2:  # keep the hand's long side along y there
         yaw = min(_grasp_yaws(0.0), key=lambda y: abs(y - yaw))
-    yield from put_down(env, block, spot[:2], spot[2], _clamp_yaw(yaw))
+    yield from put_down(env, block, spot[:2], spot[2], _clamp_yaw(yaw), handover=True)
 
 
 @skill("stack", holding=True)
@@ -171,7 +180,7 @@ def stack(env: PlayTableEnv, noise: float = 0.0, rng: np.random.Generator | None
     base_pos, base_rot = env.block_pose(base)
     yaw = min(_grasp_yaws(yaw_of(base_rot)), key=lambda y: abs(wrap_angle(y - _hand_yaw(env))))
     top = base_pos[2] + layout.BLOCK_HALF[base][2]
-    yield from put_down(env, block, base_pos[:2], top, yaw)
+    yield from put_down(env, block, base_pos[:2], top, yaw, handover=True)
 
 
 @skill("unstack")
@@ -218,7 +227,7 @@ def push(env: PlayTableEnv, block: str, direction: int, noise: float = 0.0,
     end_y = pos[1] - direction * (reach + 0.011) + direction * 0.135
     z = 0.024
     yield Waypoint([pos[0], start_y, SAFE_Z], yaw, CLOSED, tolerance=0.02)
-    yield Waypoint([pos[0], start_y, z], yaw, CLOSED, tolerance=0.008)
+    yield Waypoint([pos[0], start_y, z], yaw, CLOSED, tolerance=0.008, handover=True)  # beside the block
     yield Waypoint([pos[0], end_y, z], yaw, CLOSED, tolerance=0.01, speed=0.35, max_steps=80)
     yield Waypoint([pos[0], end_y, 0.12], yaw, CLOSED, tolerance=0.02)
 
@@ -237,8 +246,9 @@ def drawer(env: PlayTableEnv, opening: bool, noise: float = 0.0, rng: np.random.
         x0 = handle[0] - 0.035
         x1 = layout.DRAWER_HANDLE[0] - 0.0175 + 0.006
     y, z = handle[1] + _jitter(rng, noise)[1], handle[2]
-    yield Waypoint([x0, y, SAFE_Z], yaw, CLOSED, tolerance=0.02)
-    yield Waypoint([x0, y, z], yaw, CLOSED, tolerance=0.008)
+    # Right above x0 before going down: a hand still on its way would come down on the handle.
+    yield Waypoint([x0, y, SAFE_Z], yaw, CLOSED, tolerance=0.008)
+    yield Waypoint([x0, y, z], yaw, CLOSED, tolerance=0.008, handover=True)  # at the handle
     yield Waypoint([x1, y, z], yaw, CLOSED, tolerance=0.01, speed=0.35, max_steps=80)
     back = x1 + (0.02 if opening else -0.03)
     yield Waypoint([back, y, z], yaw, CLOSED, tolerance=0.01)
@@ -258,7 +268,7 @@ def slider(env: PlayTableEnv, direction: int, noise: float = 0.0, rng: np.random
     z = knob[2] + 0.005
     x = knob[0] + _jitter(rng, noise / 2)[0]
     yield Waypoint([x, y0, SAFE_Z], yaw, CLOSED, tolerance=0.02)
-    yield Waypoint([x, y0, z], yaw, CLOSED, tolerance=0.008)
+    yield Waypoint([x, y0, z], yaw, CLOSED, tolerance=0.008, handover=True)  # beside the knob
     yield Waypoint([x, y1, z], yaw, CLOSED, tolerance=0.01, speed=0.35, max_steps=80)
     yield Waypoint([x, y1 - direction * 0.02, SAFE_Z - 0.04], yaw, CLOSED, tolerance=0.02)
 
@@ -273,7 +283,7 @@ def press(env: PlayTableEnv, color: str, on: bool, noise: float = 0.0,
     x, y = layout.BUTTONS[color] + _jitter(rng, noise / 2)[:2]
     yaw = 0.0
     yield Waypoint([x, y, SAFE_Z - 0.05], yaw, CLOSED, tolerance=0.02)
-    yield Waypoint([x, y, layout.BUTTON_TOP_Z + 0.03], yaw, CLOSED, tolerance=0.008)
+    yield Waypoint([x, y, layout.BUTTON_TOP_Z + 0.03], yaw, CLOSED, tolerance=0.008, handover=True)
     yield Waypoint([x, y, layout.BUTTON_TOP_Z + 0.01 - 0.017], yaw, CLOSED, tolerance=0.004, speed=0.3, wait=2)
     yield Waypoint([x, y, 0.14], yaw, CLOSED, tolerance=0.02)
 

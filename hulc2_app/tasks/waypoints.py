@@ -38,6 +38,9 @@ class Waypoint:
     speed: float = 0.6  # fraction of the largest rel step (0.04 m)
     wait: int = 0  # steps to hold after reaching (gripper motion, settling)
     max_steps: int = 60
+    # The skill's approach ends once this waypoint is reached: the state in which the HULC++ agent hands
+    # over to the learned policy, near the interaction and before it (tasks/handover.py).
+    handover: bool = False
 
     def __post_init__(self) -> None:
         self.pos = np.asarray(self.pos, dtype=float)
@@ -47,13 +50,16 @@ def follow(env: PlayTableEnv, waypoints: Iterator[Waypoint]) -> Iterator[np.ndar
     """Rel actions that drive the robot through the waypoints (the caller steps the env)."""
     cfg = env.config
     for wp in waypoints:
+        # The env clips its target to the workspace; a waypoint beyond it (the open drawer's handle) is
+        # reached where the clipped target ends, rather than chased until max_steps.
+        goal = np.clip(wp.pos, *cfg.workspace)
         goal_yaw = float(np.clip(unwrap_yaw(wp.yaw), YAW_LOW, YAW_HIGH))
         stalled = 0
         last_tcp = None
         for _ in range(wp.max_steps):
             target_pos, target_rot = env.target_pose()
             tcp = env.tcp_pose()[0]
-            at_target = np.linalg.norm(wp.pos - target_pos) < 1e-3
+            at_target = np.linalg.norm(goal - target_pos) < 1e-3
             yaw_now = unwrap_yaw(yaw_of(target_rot))
             if yaw_now > YAW_HIGH + 0.3:  # just below YAW_LOW, wrapped around
                 yaw_now -= 2 * np.pi
@@ -61,7 +67,7 @@ def follow(env: PlayTableEnv, waypoints: Iterator[Waypoint]) -> Iterator[np.ndar
             yaw_next = yaw_now + float(np.clip(goal_yaw - yaw_now, -MAX_YAW_STEP, MAX_YAW_STEP))
             rot_err = mat_to_rotvec(top_down(yaw_next) @ target_rot.T)
             if at_target and abs(goal_yaw - yaw_now) < 0.02 and np.linalg.norm(rot_err) < 0.02:
-                if np.linalg.norm(tcp - wp.pos) < wp.tolerance:
+                if np.linalg.norm(tcp - goal) < wp.tolerance:
                     break
                 # Target reached but the arm stays away: blocked by contact or a joint limit.
                 stalled = stalled + 1 if last_tcp is not None and np.linalg.norm(tcp - last_tcp) < 1e-3 else 0
@@ -69,7 +75,7 @@ def follow(env: PlayTableEnv, waypoints: Iterator[Waypoint]) -> Iterator[np.ndar
                     break
             last_tcp = tcp
             action = np.zeros(7)
-            step = (wp.pos - target_pos) / cfg.rel_position_scale
+            step = (goal - target_pos) / cfg.rel_position_scale
             norm = np.linalg.norm(step)
             if norm > wp.speed:
                 step *= wp.speed / norm

@@ -67,6 +67,7 @@ class RunFolder:
         self.path.mkdir(parents=True, exist_ok=True)
         self.weights = self.path / WEIGHTS
         self._history = open(self.path / HISTORY, "w")  # a new run starts a new history
+        self.best: dict = {}  # the kept evaluation
 
     def write_config(self, config: dict) -> None:
         write_json(self.path / CONFIG, config)
@@ -81,6 +82,16 @@ class RunFolder:
         then metrics.json."""
         save_weights(self.weights)
         write_json(self.path / BEST, metrics)
+        self.best = metrics
+
+    def evaluated(self, metrics: dict, score: str, save_weights: Callable[[Path], None]) -> bool:
+        """Record an evaluation, and keep its weights if its `score` is the lowest so far (then True): model
+        selection as every trainer does it."""
+        self.add_evaluation(metrics)
+        if self.best and metrics[score] >= self.best[score]:
+            return False
+        self.keep(metrics, save_weights)
+        return True
 
     def close(self) -> None:
         self._history.close()

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
+from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
 from hulc2_app.training.events import EVAL, STEP, parse_event
 from hulc2_app.training.settings import ConfigError, FormItem, form_items, to_argv
 
@@ -63,6 +64,8 @@ class ModelKind:
 KINDS = {
     "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config,
                             (Metric("val_pixel_error", "px"), Metric("val_depth_error_m", "cm", 100.0))),
+    "policy": ModelKind("policy", (PolicyTrainConfig, PolicyConfig), policy_configs,
+                        (Metric("val_nll", "nats"), Metric("val_gripper_accuracy", "% gripper", 100.0))),
 }
 
 
