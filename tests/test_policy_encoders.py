@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from hulc2_app.affordance.runs import CheckpointError
-from hulc2_app.policy.encoders import (
-    EncoderError,
-    FeatureEncoders,
-    GripperTrainConfig,
-    egocentric_targets,
-    load_encoder,
-    train_gripper_encoder,
-)
+from hulc2_app.policy.config import GripperTrainConfig
+from hulc2_app.policy.encoders import EncoderError, FeatureEncoders, load_encoder
+from hulc2_app.policy.gripper_encoder import egocentric_targets, train_gripper_encoder
 from hulc2_app.record.cache import CacheConfig, build_cache
 from hulc2_app.record.reader import Recording
 from hulc2_app.tasks.catalog import get_task

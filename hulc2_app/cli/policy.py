@@ -39,7 +39,7 @@ def _gripper_encoder(chosen: str | None, models: str) -> str:
     """The gripper camera's encoder: the chosen run, else the newest gripper-encoder run in models."""
     if chosen:
         return chosen
-    from hulc2_app.policy.encoders import GRIPPER_KIND
+    from hulc2_app.policy.gripper_encoder import GRIPPER_KIND
     from hulc2_app.training.run_folder import CONFIG, WEIGHTS, read_json
 
     runs = [p for p in Path(models).glob("*") if (p / WEIGHTS).is_file()
@@ -52,7 +52,7 @@ def _gripper_encoder(chosen: str | None, models: str) -> str:
 
 def _train_gripper(args: argparse.Namespace) -> dict:
     from hulc2_app.annotate.auto import scan
-    from hulc2_app.policy.encoders import train_gripper_encoder
+    from hulc2_app.policy.gripper_encoder import train_gripper_encoder
     from hulc2_app.record.cache import CacheConfig, build_cache
 
     try:

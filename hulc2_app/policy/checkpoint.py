@@ -9,14 +9,13 @@ features live) and the cached image sizes they were computed at.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 from hulc2_app.affordance.runs import CheckpointError, load_weights
 from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.policy.model import PolicyModel
-from hulc2_app.training.run_folder import CONFIG, WEIGHTS
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, read_run_config
 
 FORMAT_VERSION = 1
 KIND = "policy"
@@ -24,22 +23,7 @@ KIND = "policy"
 
 def read_config(folder: str | Path) -> dict:
     """A run's config.json, checked to be a policy checkpoint this version reads; CheckpointError says why not."""
-    folder = Path(folder)
-    config_path = folder / CONFIG
-    if not config_path.is_file() or not (folder / WEIGHTS).is_file():
-        raise CheckpointError(f"{folder} is not a policy checkpoint (needs {CONFIG} and {WEIGHTS}); train a policy "
-                              "first or choose its run folder")
-    try:
-        meta = json.loads(config_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{config_path} is not valid JSON ({exc}); retrain the run") from None
-    if not isinstance(meta, dict) or meta.get("kind") != KIND:
-        kind = meta.get("kind") if isinstance(meta, dict) else None
-        raise CheckpointError(f"{folder} holds a model of kind {kind!r}, not a policy; choose a policy's run folder")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{folder} was written by another version (format {meta.get('format_version')!r}, this "
-                              f"app reads {FORMAT_VERSION}); train the policy again")
-    return meta
+    return read_run_config(folder, KIND, FORMAT_VERSION, CheckpointError, "policy")
 
 
 def model_config(meta: dict, folder: str | Path) -> PolicyConfig:

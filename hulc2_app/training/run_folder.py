@@ -44,6 +44,26 @@ def read_json(path: str | Path) -> dict | None:
     return value if isinstance(value, dict) else None
 
 
+def read_run_config(folder: str | Path, kind: str, format_version: int, error: type[Exception], what: str) -> dict:
+    """A run folder's config.json, checked to hold a model of this kind and format version, with its
+    weights beside it; `error` (a Hulc2Error) with what to do otherwise. what: the model in words."""
+    folder = Path(folder)
+    if not (folder / CONFIG).is_file() or not (folder / WEIGHTS).is_file():
+        raise error(f"{folder} is not a {what} checkpoint (needs {CONFIG} and {WEIGHTS}); train the {what} first or "
+                    "choose its run folder")
+    try:
+        meta = json.loads((folder / CONFIG).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{folder / CONFIG} is not valid JSON ({exc}); train the {what} again") from None
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        found = meta.get("kind") if isinstance(meta, dict) else None
+        raise error(f"{folder} holds a model of kind {found!r}, not a {what}; choose its run folder")
+    if meta.get("format_version") != format_version:
+        raise error(f"{folder} was written by another version (format {meta.get('format_version')!r}, this app reads "
+                    f"{format_version}); train the {what} again")
+    return meta
+
+
 def read_history(path: str | Path) -> list[dict]:
     """Every evaluation in a metrics.jsonl, up to a line a crash cut short."""
     history = []
