@@ -7,6 +7,7 @@ Set HULC2_SCREENSHOTS=docs/images to refresh the README's screenshots.
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import time
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import wait_for
+from test_policy_runs import tiny_policy
 
 from hulc2_app.record.reader import inspect
 from hulc2_app.sim.rotations import quat_to_mat
@@ -239,4 +241,47 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     wait_for(lambda: app.affordance.view.run.name == "demo-affordance", what="a prediction by the demo")
     page.locator("code:visible", has_text="demo-affordance").first.wait_for(timeout=30000)
     _shot(page, "affordance", tmp_path)
+    page.close()
+
+
+def test_the_train_tab_shows_the_policy_form_and_chooses_the_agents_policy(training_app, browser, tmp_path):
+    app = training_app
+    models = app.controller.models
+    tiny_policy(models.models_dir / "tiny-policy")
+    models.set_active_run("demo-affordance")  # a choice of the other kind, which must survive
+    page = browser.new_page(viewport={"width": 960, "height": 900})
+    page.goto(app.url)
+    page.get_by_role("tab", name="Train").wait_for(timeout=60000)
+    page.get_by_role("tab", name="Train").click()
+    page.get_by_text("annotated windows").wait_for(timeout=30000)
+    page.get_by_role("combobox", name="Image size").wait_for(timeout=10000)
+
+    _choose(page, "Model", "policy")
+    observation = page.get_by_role("combobox", name="Observation")
+    observation.wait_for(timeout=10000)
+    assert observation.input_value() == "vision", "the policy's own default"
+    wait_for(lambda: _field(page, "Minutes (0: no limit)").input_value() == "60", what="the policy's 60 minutes")
+    assert page.get_by_role("combobox", name="Image size").count() == 0, "the affordance settings are gone"
+    assert app.train.name.hint == "empty: policy-<date-time>"
+    page.get_by_role("button", name="Use for the agent").wait_for(timeout=10000)
+    page.locator("td", has_text="tiny-policy").first.wait_for(timeout=10000)
+    page.get_by_role("combobox", name="Run").click()
+    option = page.get_by_role("option").filter(has_text="tiny-policy")
+    assert "nats" in option.inner_text() and "% gripper" in option.inner_text()
+    assert page.get_by_role("option").filter(has_text="demo-affordance").count() == 0, "policies only"
+    option.click()
+    page.get_by_role("button", name="Use for the agent").click()
+    active = models.models_dir / "active.json"
+    wait_for(lambda: json.loads(active.read_text()).get("policy") == "tiny-policy", what="the policy to be chosen")
+    assert json.loads(active.read_text()) == {"affordance": "demo-affordance", "policy": "tiny-policy"}
+    assert models.active_run("policy").name == "tiny-policy"
+    page.locator("tr", has_text="tiny-policy").locator("strong", has_text="active").wait_for(timeout=10000)
+    _shot(page, "train-policy", tmp_path)
+
+    _choose(page, "Model", "affordance")
+    page.get_by_role("combobox", name="Image size").wait_for(timeout=10000)
+    assert page.get_by_role("combobox", name="Observation").count() == 0
+    page.get_by_role("button", name="Use for predictions").wait_for(timeout=10000)
+    page.locator("td", has_text="demo-affordance").first.wait_for(timeout=10000)
+    assert page.locator("td", has_text="tiny-policy").count() == 0
     page.close()

@@ -15,6 +15,14 @@ def test_observation_layout(render_env):
     assert obs["scene_obs"].shape == (len(SCENE_OBS_NAMES),)
 
 
+def test_steps_without_images_skip_the_cameras_and_then_render_again(render_env):
+    render_env.reset(seed=0)
+    with render_env.without_images():
+        obs, _ = render_env.step(np.array([0.2, 0, 0, 0, 0, 0, 1.0]))
+        assert "rgb_static" not in obs and obs["robot_obs"].shape == (15,)
+    assert render_env.step(np.zeros(7) + [0, 0, 0, 0, 0, 0, 1])[0]["rgb_gripper"].shape == (84, 84, 3)
+
+
 def test_restored_state_renders_bit_identically(render_env):
     env = render_env
     env.reset(seed=5)

@@ -11,7 +11,7 @@ import torch
 
 from hulc2_app.affordance.runs import CheckpointError
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.policy.checkpoint import load_policy
+from hulc2_app.policy.checkpoint import FORMAT_VERSION, load_policy
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
 from hulc2_app.policy.data import PolicyData, Split
 from hulc2_app.policy.model import PolicyModel, logistic_mixture_nll
@@ -111,7 +111,7 @@ def test_training_reports_progress_and_keeps_the_best_validation(trained):
     assert [e["step"] for e in evals] == [60, 120, 180] and evals[-1]["val_nll"] < evals[0]["val_nll"]
     assert best["val_nll"] == min(e["val_nll"] for e in evals)
     saved = json.loads((out / "config.json").read_text())
-    assert saved["kind"] == "policy" and saved["format_version"] == 1 and saved["train"]["seed"] == 0
+    assert saved["kind"] == "policy" and saved["format_version"] == FORMAT_VERSION and saved["train"]["seed"] == 0
     assert saved["model"]["input_parts"] == [["toy", 4]] and saved["processes"] == 1
     assert json.loads((out / "metrics.json").read_text())["val_nll"] == best["val_nll"]
 

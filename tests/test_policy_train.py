@@ -18,7 +18,7 @@ from hulc2_app.config import FOLDERS
 from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
 from hulc2_app.policy.agent import PolicyAgent, PolicyError
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig
-from hulc2_app.policy.data import HELD_OUT, PolicyDataError, StoredFeatures, wording_key
+from hulc2_app.policy.data import HELD_OUT, PolicyDataError, StoredFeatures, state_inputs, wording_key
 from hulc2_app.policy.model import PolicyModel
 from hulc2_app.policy.train import prepare_data, train_policy
 from hulc2_app.record.cache import CacheConfig, build_cache, resize_image
@@ -94,7 +94,17 @@ def test_held_out_paraphrases_never_reach_training_and_validation_uses_them(fold
     assert len(data.train) == 2, "the lift window twice (once reworded), the untasked held-out one dropped"
     validating = {data.texts[i] for i in data.val.options[:, 0]}
     assert validating == {get_task("turn_on_red_light").eval[0]}
-    assert data.parts == (("robot_obs", 15), ("scene_obs", 26)) and data.inputs.shape[1] == 41
+    # each Euler angle (3 of the TCP, 3 of each of 3 blocks) as its sine and cosine
+    assert data.parts == (("robot_obs", 18), ("scene_obs", 35)) and data.inputs.shape[1] == 53
+
+
+def test_state_inputs_are_continuous_where_an_euler_angle_wraps():
+    near_pi = np.zeros((2, 15), np.float32)
+    near_pi[:, 3] = (np.pi - 1e-3, -np.pi + 1e-3)  # the TCP's roll, on either side of the wrap
+    near_pi[:, 0] = (0.1, 0.2)
+    row = state_inputs("robot_obs", near_pi)
+    assert row.shape == (2, 18) and np.allclose(row[:, 0], (0.1, 0.2))
+    assert np.abs(row[0] - row[1]).max() < 0.11, "the two rolls, 2 mrad apart, look alike"
 
 
 def test_a_state_policy_trains_on_real_recordings_and_leaves_its_run_folder(state_run):
@@ -131,7 +141,7 @@ def test_a_vision_policy_trains_on_feature_arrays_and_acts_through_a_live_encode
     train_policy(recordings, out, config, _train_config(val), log=io.StringIO(),
                  features=StoredFeatures(dict.fromkeys(CAMERAS, KEY)), language=language)
     saved = json.loads((out / "config.json").read_text())
-    assert saved["model"]["input_parts"] == [["static", 48], ["gripper", 48], ["robot_obs", 15]]
+    assert saved["model"]["input_parts"] == [["static", 48], ["gripper", 48], ["robot_obs", 18]]
     assert saved["features"] == dict.fromkeys(CAMERAS, KEY)
 
     render_env.reset(seed=0)

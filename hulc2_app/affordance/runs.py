@@ -3,7 +3,8 @@
 A run folder (models/<run>/, written by training/run_folder.py) holds config.json (format version, model
 and training settings), model.pt (float16 weights: half the size, no measurable change in the
 predictions), metrics.jsonl (one line per evaluation) and metrics.json (the kept evaluation).
-models/active.json names the run the app predicts with; without it the newest usable run is active. A
+models/active.json names the run the app predicts with (its "affordance" key; the policy's runs share the folder
+and the file, training/run_folder.py RunKind); without it the newest usable run is active. A
 run is usable when its model.pt is a plain tensor file (never unpickled freely: a file with code in it is
 refused, its code never run) whose weights fit the model config.json describes.
 """
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import json
 import pickle
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -20,12 +20,10 @@ import torch
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.training.run_folder import BEST, CONFIG, HISTORY, WEIGHTS, read_history, read_json, write_atomically, write_json
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunKind, write_atomically
+from hulc2_app.training.run_folder import Run as Run  # an affordance run is the shared Run
 
 FORMAT_VERSION = 1
-ACTIVE_FILE = "active.json"
-
-
 KIND = "affordance"  # config.json's "kind": models/ also holds policies and their encoders
 
 
@@ -100,6 +98,12 @@ def _check_fits(model: torch.nn.Module, state: dict[str, torch.Tensor], path: Pa
                               f"{len(unexpected)} unexpected, {len(reshaped)} of another shape); retrain it")
 
 
+def check_weights(model: torch.nn.Module, path: str | Path) -> None:
+    """CheckpointError unless model.pt is a plain state_dict that fits the model (build it on the meta device:
+    only names and shapes are compared, no weights copied)."""
+    _check_fits(model, _read_weights(path), Path(path))
+
+
 def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     """Load model.pt into the model; CheckpointError if it is no plain state_dict or does not fit the model."""
     state = _read_weights(path)
@@ -109,79 +113,20 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
 
 def check_run(folder: str | Path) -> dict:
     """A run's config, once everything predicting needs is known to load: the config, the model it
-    describes and weights that fit it (shapes only: the model is built on the meta device, no weights copied)."""
+    describes and weights that fit it (shapes only)."""
     folder = Path(folder)
     meta = read_config(folder)
     with torch.device("meta"):
         model = build_model(meta, folder)
-    _check_fits(model, _read_weights(folder / WEIGHTS), folder / WEIGHTS)
+    check_weights(model, folder / WEIGHTS)
     return meta
 
 
-@dataclass(frozen=True)
-class Run:
-    """One folder under models/."""
-
-    name: str
-    path: Path
-    modified: float
-    best: dict | None  # the kept evaluation (metrics.json)
-    history: list[dict] = field(default_factory=list)  # every evaluation (metrics.jsonl)
-    problem: str | None = None  # why it cannot be used, if it cannot
-
-    @property
-    def usable(self) -> bool:
-        return self.problem is None
-
-    @property
-    def label(self) -> str:
-        if self.problem is not None:
-            return f"{self.name}  (unusable)"
-        if not self.best:
-            return f"{self.name}  (no evaluation)"
-        return f"{self.name}  {self.best['val_pixel_error']:.1f} px  {100 * self.best['val_depth_error_m']:.1f} cm"
+def summary(best: dict) -> str:
+    """A kept evaluation in words, as the runs list shows it."""
+    return f"{best['val_pixel_error']:.1f} px  {100 * best['val_depth_error_m']:.1f} cm"
 
 
-def read_run(folder: str | Path) -> Run:
-    folder = Path(folder)
-    problem = None
-    try:
-        check_run(folder)  # a run that cannot be loaded is listed as broken and never becomes active
-    except CheckpointError as exc:
-        problem = str(exc)
-    config = folder / CONFIG
-    modified = config.stat().st_mtime if config.exists() else folder.stat().st_mtime
-    return Run(folder.name, folder, modified, read_json(folder / BEST), read_history(folder / HISTORY), problem)
-
-
-def list_runs(models_dir: str | Path) -> list[Run]:
-    """Every affordance run folder (one with a config.json not of another model kind: the policy's and its
-    encoders' runs share models/), newest first."""
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        return []
-    runs = [read_run(p) for p in models_dir.iterdir() if p.is_dir() and (p / CONFIG).exists()
-            and (read_json(p / CONFIG) or {}).get("kind", KIND) == KIND]
-    return sorted(runs, key=lambda r: r.modified, reverse=True)
-
-
-def active_run(models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
-    """The run named in active.json if it is usable, else the newest usable run, else None; `runs` is
-    list_runs(models_dir) when the caller has it already."""
-    models_dir = Path(models_dir)
-    chosen = (read_json(models_dir / ACTIVE_FILE) or {}).get("affordance")
-    runs = [r for r in (list_runs(models_dir) if runs is None else runs) if r.usable]
-    return next((r for r in runs if r.name == chosen), runs[0] if runs else None)
-
-
-def set_active(models_dir: str | Path, name: str) -> Run:
-    """Make a run the one predictions use; refuses runs that cannot be loaded."""
-    models_dir = Path(models_dir)
-    folder = models_dir / name
-    if not (folder / CONFIG).exists():
-        raise CheckpointError(f"no run called {name!r} in {models_dir}")
-    run = read_run(folder)
-    if run.problem is not None:
-        raise CheckpointError(run.problem)
-    write_json(models_dir / ACTIVE_FILE, {"affordance": name})
-    return run
+# runs from before config.json had a kind are affordance runs
+RUNS = RunKind(KIND, check_run, CheckpointError, summary, untagged=True)
+read_run, list_runs, active_run, set_active = RUNS.read, RUNS.runs, RUNS.active, RUNS.set_active

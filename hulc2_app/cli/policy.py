@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from hulc2_app.cli.common import AddCommand, UsageError
-from hulc2_app.config import FOLDERS
+from hulc2_app.config import FOLDERS, SimConfig
 from hulc2_app.policy.config import (
     MAX_STEPS,
     STARTS,
@@ -99,6 +99,7 @@ def _evaluate(args: argparse.Namespace) -> dict:
     from hulc2_app.policy.checkpoint import read_config
     from hulc2_app.policy.encoders import FeatureEncoders
     from hulc2_app.policy.evaluate import evaluate_policy, read_paraphrases
+    from hulc2_app.sim.env import PlayTableEnv
     from hulc2_app.tasks.catalog import TASKS
 
     unknown = [t for t in args.tasks or () if t not in TASKS]
@@ -112,14 +113,18 @@ def _evaluate(args: argparse.Namespace) -> dict:
         from tqdm import tqdm
 
         bar = tqdm(total=len(args.tasks or TASKS) * args.trials, unit="trial", file=sys.stderr)
+    # a state policy looks at no image: its trials run on physics alone, without the offscreen renderer
+    env = None if encoders is not None else PlayTableEnv(SimConfig(render=False))
     try:
         result = evaluate_policy(lambda env, seed: PolicyAgent(args.checkpoint, encoders, seed=seed),
                                  [TASKS[t] for t in args.tasks] if args.tasks else None, args.trials, args.seed,
                                  args.start, paraphrases,
-                                 progress=None if bar is None else lambda _: bar.update())
+                                 progress=None if bar is None else lambda _: bar.update(), env=env)
     finally:
         if bar is not None:
             bar.close()
+        if env is not None:
+            env.close()
     return {"checkpoint": args.checkpoint, **result}
 
 

@@ -2,9 +2,10 @@
 per observation.
 
 A frame's inputs are made from the observation the way training read them from the cache: robot_obs and
-scene_obs as they are (state), or each camera's image through a live encoder (vision), which must be the
-encoder whose features the policy trained on (its keys are checked against the checkpoint's) and must resize
-a live image as the cache did (record/cache.py resize_image) before encoding it.
+scene_obs with their angles as sines and cosines (policy/data.py state_inputs), or each camera's image
+through a live encoder (vision), which must be the encoder whose features the policy trained on (its keys
+are checked against the checkpoint's) and must resize a live image as the cache did (record/cache.py
+resize_image) before encoding it.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import SentenceEncoder, clean_instruction
 from hulc2_app.policy.checkpoint import load_policy
+from hulc2_app.policy.data import state_inputs
 from hulc2_app.sim.observation import Observation
 from hulc2_app.tasks.catalog import Task
 
@@ -42,7 +44,7 @@ def frame_inputs(parts: tuple[tuple[str, int], ...], obs: Observation, encoder: 
     columns = []
     for name, width in parts:
         if name in ("robot_obs", "scene_obs"):
-            value = obs[name]
+            value = state_inputs(name, obs[name])
         else:
             image = obs.get(f"rgb_{name}")
             if image is None or encoder is None:

@@ -17,7 +17,7 @@ from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.policy.model import PolicyModel
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, read_run_config
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: state inputs show angles as sines and cosines
 KIND = "policy"
 
 

@@ -64,10 +64,11 @@ class PolicyConfig:
     clip_weight: float = setting(3.0, "weight of the contrastive visuo-lingual loss (paper: 3; 0: off)",
                                  flag="clip-weight", low=0)
     # inference: the paper replans every 30 steps and samples plan and actions; "mode" takes the most likely plan
-    # classes and mixture component, "mean" the most likely plan and the mixture's mean (repeatable rollouts)
+    # classes and mixture component, "mean" the most likely plan and the mixture's mean. "mode" by default: a
+    # state policy solved 63% of 172 handover trials with it, 54% with "mean" and 48% sampling (docs/experiments.md)
     replan_every: int = setting(30, "steps between new plans at inference (paper: 30)", low=1)
-    action_mode: str = setting("sample", "inference: sample plan and actions (paper), the most likely plan and "
-                                         "component (mode), or the most likely plan and the mixture's mean (mean)",
+    action_mode: str = setting("mode", "inference: sample plan and actions (the paper), the most likely plan and "
+                                       "component (mode), or the most likely plan and the mixture's mean (mean)",
                                choices=ACTION_MODES)
     # filled in from the data at training (not settings): the per-frame inputs' names and widths
     input_parts: tuple[tuple[str, int], ...] = ()

@@ -2,10 +2,10 @@
 play ranges goal windows are drawn from and the language windows, split by time.
 
 Every frame of every recording is one row of `inputs` (recording after recording), so a batch of windows
-is one fancy index. For "state" a row is robot_obs (15) and scene_obs (26) from the dataset cache; for
-"vision" the frozen encoders' features of the static and gripper cameras (features.py arrays, through a
-FeatureSource), and robot_obs with proprioception. Where the features come from is the FeatureSource's
-business: this module only reads arrays.
+is one fancy index. For "state" a row is robot_obs and scene_obs from the dataset cache, each Euler angle
+as its sine and cosine (state_inputs); for "vision" the frozen encoders' features of the static and gripper
+cameras (features.py arrays, through a FeatureSource), and robot_obs so encoded with proprioception. Where
+the features come from is the FeatureSource's business: this module only reads arrays.
 
 The split is by time, as the affordance data's: language windows starting in the last `val_fraction` of
 a recording validate, worded with their task's held-out paraphrase; play before that point trains. A
@@ -28,9 +28,28 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.record.cache import CacheConfig, CachedRecording, CacheError, build_cache
 from hulc2_app.record.features import CAMERAS, open_features
+from hulc2_app.sim.env import ROBOT_OBS_NAMES, SCENE_OBS_NAMES
 from hulc2_app.tasks.catalog import TASKS
 
-STATE_PARTS = (("robot_obs", 15), ("scene_obs", 26))
+
+def _angle_columns(names: Sequence[str]) -> np.ndarray:
+    return np.array([i for i, n in enumerate(names) if n.rsplit("_", 1)[-1] in ("roll", "pitch", "yaw")])
+
+
+# An Euler angle jumps by 2 pi where it wraps (the TCP's roll hovers at +-pi: its std over play was 3.1
+# rad), so a state input shows each as its sine and cosine, which are continuous.
+_ANGLES = {"robot_obs": _angle_columns(ROBOT_OBS_NAMES), "scene_obs": _angle_columns(SCENE_OBS_NAMES)}
+STATE_PARTS = tuple((name, size + len(_ANGLES[name])) for name, size in
+                    (("robot_obs", len(ROBOT_OBS_NAMES)), ("scene_obs", len(SCENE_OBS_NAMES))))
+
+
+def state_inputs(name: str, values: np.ndarray) -> np.ndarray:
+    """robot_obs or scene_obs (..., n) as a policy reads them (float32): the other columns as they are, then
+    the sines, then the cosines of its Euler angles."""
+    values = np.asarray(values, np.float32)
+    angles = values[..., _ANGLES[name]]
+    keep = np.delete(values, _ANGLES[name], axis=-1)
+    return np.concatenate([keep, np.sin(angles), np.cos(angles)], axis=-1)
 
 
 def wording_key(text: str) -> str:
@@ -129,7 +148,7 @@ def _recording_inputs(cache: CachedRecording, config: PolicyConfig, features: Fe
                       name: str) -> tuple[np.ndarray, dict[str, int] | None]:
     """(frames, D) inputs of one cached recording, and the feature widths (vision)."""
     if config.obs == "state":
-        return np.hstack([np.asarray(cache[n], np.float32) for n, _ in STATE_PARTS]), None
+        return np.hstack([state_inputs(n, cache[n]) for n, _ in STATE_PARTS]), None
     assert features is not None  # input_parts refuses vision without features first
     try:
         arrays = features.arrays(cache)
@@ -142,7 +161,7 @@ def _recording_inputs(cache: CachedRecording, config: PolicyConfig, features: Fe
                                   f"{cache.frames} frames; build its features again")
     columns = [np.asarray(arrays[c], np.float16) for c in CAMERAS]
     if config.proprio:
-        columns.append(np.asarray(cache["robot_obs"], np.float16))
+        columns.append(state_inputs("robot_obs", cache["robot_obs"]).astype(np.float16))
     return np.hstack(columns), {c: arrays[c].shape[1] for c in CAMERAS}
 
 

@@ -155,7 +155,8 @@ def _trial(env: PlayTableEnv, make_agent: AgentFactory, task: Task, trial: int, 
         if start == "home":
             break
         try:
-            handover = approach_to_handover(env, task, rng)
+            with env.without_images():  # the policy sees the handover state, not the approach
+                handover = approach_to_handover(env, task, rng)
         except HandoverError as exc:
             approach_error = str(exc)
             continue

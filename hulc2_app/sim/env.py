@@ -8,6 +8,8 @@ STATE_SPEC), so any frame can be restored and re-rendered exactly.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -121,6 +123,7 @@ class PlayTableEnv:
             CameraRenderer(m, (config.static_camera, config.gripper_camera)) if config.render else None
         )
         self._workspace = config.workspace
+        self._images = True  # observe() renders (when it has a renderer); without_images() turns it off
         self.render_ms = 0.0  # time the last observation's camera images took
         self.reset(seed=0)
 
@@ -275,10 +278,20 @@ class PlayTableEnv:
         self.model.geom_matid[self._lamp_geoms] = self._lamp_mats[np.arange(3), on.astype(int)]
 
     # ----------------------------------------------------------------- observations
+    @contextmanager
+    def without_images(self) -> Iterator[None]:
+        """Observations without camera images while inside: steps nobody looks at (a scripted approach) skip
+        the offscreen rendering, most of a step's time on a CPU."""
+        before, self._images = self._images, False
+        try:
+            yield
+        finally:
+            self._images = before
+
     def observe(self) -> Observation:
         """Observation dict: camera images (if rendering), robot_obs, scene_obs and the state."""
         obs = Observation(robot_obs=self.robot_obs(), scene_obs=self.scene_obs(), state=self.get_state())
-        if self._renderer is not None:
+        if self._renderer is not None and self._images:
             started = time.perf_counter()
             (rgb_s, depth_s), (rgb_g, depth_g) = self._renderer.render(self.data)
             self.render_ms = (time.perf_counter() - started) * 1e3

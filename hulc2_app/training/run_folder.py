@@ -5,6 +5,10 @@ evaluation (appended and flushed as they come, for the Train tab's plots; a line
 the history), metrics.json the evaluation whose weights are kept, and model.pt those weights. Whole
 files are written to a temporary name, flushed to disk and renamed into place, so a run killed
 mid-write (Cancel is a SIGTERM) leaves the previous version, never a half file.
+
+The models folder holds the runs of every model kind side by side; RunKind lists one kind's runs (each checked
+by that kind's loader: a broken one is listed with why, never chosen) and keeps the one the app uses under the
+kind's key in models/active.json, next to the other kinds' choices.
 """
 
 from __future__ import annotations
@@ -12,11 +16,13 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 CONFIG, HISTORY, BEST, WEIGHTS = "config.json", "metrics.jsonl", "metrics.json", "model.pt"
 FILES = (CONFIG, WEIGHTS, BEST, HISTORY)
+ACTIVE_FILE = "active.json"  # in the models folder: {kind: the name of the run the app uses}
 
 
 def write_atomically(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
@@ -115,3 +121,92 @@ class RunFolder:
 
     def close(self) -> None:
         self._history.close()
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run folder of a model kind, as the models folder lists it."""
+
+    name: str
+    path: Path
+    modified: float
+    best: dict | None  # the kept evaluation (metrics.json)
+    history: list[dict] = field(default_factory=list)  # every evaluation (metrics.jsonl)
+    problem: str | None = None  # why it cannot be used, if it cannot
+    summary: str | None = None  # the kept evaluation in the kind's words ("3.1 px  2.0 cm")
+
+    @property
+    def usable(self) -> bool:
+        return self.problem is None
+
+    @property
+    def label(self) -> str:
+        """The run as a list shows it: its name and its kept evaluation in the kind's words."""
+        if self.problem is not None:
+            return f"{self.name}  (unusable)"
+        if self.summary is None:
+            return f"{self.name}  (no evaluation)"
+        return f"{self.name}  {self.summary}"
+
+
+@dataclass(frozen=True)
+class RunKind:
+    """How the runs of one model kind are found in a models folder, checked and chosen. name: config.json's
+    "kind" and the key in active.json; check(folder) raises `error` (a Hulc2Error) for a run that cannot be
+    used; figures(best) says a kept evaluation in words; untagged: a config.json without a kind is this kind's
+    (runs written before there were kinds)."""
+
+    name: str
+    check: Callable[[Path], object]
+    error: type[Exception]
+    figures: Callable[[dict], str]
+    untagged: bool = False
+
+    def read(self, folder: str | Path) -> Run:
+        folder = Path(folder)
+        problem = None
+        try:
+            self.check(folder)  # a run that cannot be loaded is listed as broken and never becomes active
+        except self.error as exc:
+            problem = str(exc)
+        config = folder / CONFIG
+        modified = config.stat().st_mtime if config.exists() else folder.stat().st_mtime
+        best = read_json(folder / BEST)
+        return Run(folder.name, folder, modified, best, read_history(folder / HISTORY), problem,
+                   self.figures(best) if best else None)
+
+    def owns(self, folder: Path) -> bool:
+        """Whether a folder is a run of this kind (it has a config.json that says so)."""
+        if not (folder / CONFIG).exists():
+            return False
+        kind = (read_json(folder / CONFIG) or {}).get("kind")
+        return kind == self.name or (kind is None and self.untagged)
+
+    def runs(self, models_dir: str | Path) -> list[Run]:
+        """Every run of this kind in the models folder, newest first."""
+        models_dir = Path(models_dir)
+        if not models_dir.is_dir():
+            return []
+        runs = [self.read(p) for p in models_dir.iterdir() if p.is_dir() and self.owns(p)]
+        return sorted(runs, key=lambda r: r.modified, reverse=True)
+
+    def active(self, models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
+        """The run active.json names for this kind if it is usable, else the newest usable run, else None;
+        `runs` is runs(models_dir) when the caller has it already."""
+        models_dir = Path(models_dir)
+        chosen = (read_json(models_dir / ACTIVE_FILE) or {}).get(self.name)
+        usable = [r for r in (self.runs(models_dir) if runs is None else runs) if r.usable]
+        return next((r for r in usable if r.name == chosen), usable[0] if usable else None)
+
+    def set_active(self, models_dir: str | Path, name: str) -> Run:
+        """Make a run the one the app uses for this kind, keeping the other kinds' choices; `error` for a run
+        that is missing, of another kind or cannot be loaded (the previous choice stays)."""
+        models_dir = Path(models_dir)
+        folder = models_dir / name
+        if not folder.is_dir() or not self.owns(folder):
+            raise self.error(f"no run called {name!r} among the {self.name} runs in {models_dir}")
+        run = self.read(folder)
+        if run.problem is not None:
+            raise self.error(run.problem)
+        write_json(models_dir / ACTIVE_FILE, {**(read_json(models_dir / ACTIVE_FILE) or {}), self.name: name})
+        return run

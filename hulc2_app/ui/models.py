@@ -1,8 +1,8 @@
-"""ModelsController: the app's side of models/ — the training job, the runs, the active checkpoint and
-the affordance model it loads (what the Train and Affordance tabs call).
+"""ModelsController: the app's side of models/ — the training job, each model kind's runs and active run,
+and the affordance model the active one loads (what the Train and Affordance tabs call).
 
 "Follow the live camera" predicts twice a second and checking a run reads its weights, so the runs and
-the active one are looked up from modification times and only re-read when one of them changes.
+the active ones are looked up from modification times and only re-read when one of them changes.
 """
 
 from __future__ import annotations
@@ -14,13 +14,23 @@ from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.affordance import runs as affordance_runs
 from hulc2_app.affordance.predict import AffordancePredictor, Prediction
-from hulc2_app.affordance.runs import ACTIVE_FILE, CheckpointError, Run, active_run, list_runs, read_config, set_active
+from hulc2_app.affordance.runs import CheckpointError, read_config
 from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.policy import runs as policy_runs
 from hulc2_app.sim.cameras import CameraCalibration
-from hulc2_app.training.run_folder import FILES
+from hulc2_app.training.run_folder import ACTIVE_FILE, FILES, Run, RunKind
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.train_job import TrainingJob, TrainOptions
+
+RUN_KINDS: dict[str, RunKind] = {k.name: k for k in (affordance_runs.RUNS, policy_runs.RUNS)}  # the Train tab's kinds
+
+
+def _run_kind(kind: str) -> RunKind:
+    if kind not in RUN_KINDS:
+        raise UserError(f"no model kind {kind!r}; there are: {', '.join(RUN_KINDS)}")
+    return RUN_KINDS[kind]
 
 
 class ModelsController:
@@ -35,7 +45,8 @@ class ModelsController:
         self._predictor: AffordancePredictor | None = None
         self._predictor_key: tuple | None = None
         self._encoder = None
-        self._listed: tuple[tuple, list[Run], Run | None] | None = None  # (file times, runs, active run)
+        # (file times, {kind: (its runs, its active run)}), each kind listed when first asked for
+        self._listed: tuple[tuple, dict[str, tuple[list[Run], Run | None]]] | None = None
         self._lock = threading.Lock()
 
     def close(self) -> None:
@@ -68,20 +79,25 @@ class ModelsController:
             listener(job)
 
     # ---------------------------------------------------------------- runs
-    def runs(self) -> list[Run]:
-        """Every run in models/, newest first (runs.list_runs), re-read only when models/ changed."""
-        return self._listing()[1]
+    def runs(self, kind: str = "affordance") -> list[Run]:
+        """Every run of a model kind in models/, newest first (RunKind.runs), re-read only when models/ changed."""
+        return self._listing(kind)[0]
 
-    def active_run(self) -> Run | None:
-        """The run predictions use (runs.active_run), re-read only when models/ changed."""
-        return self._listing()[2]
+    def active_run(self, kind: str = "affordance") -> Run | None:
+        """The run of a kind the app uses (RunKind.active: predictions use the affordance one, the agent the
+        policy), re-read only when models/ changed."""
+        return self._listing(kind)[1]
 
-    def _listing(self) -> tuple[tuple, list[Run], Run | None]:
+    def _listing(self, kind: str) -> tuple[list[Run], Run | None]:
+        runs_of = _run_kind(kind)
         key = self._folder_times()
-        if self._listed is None or self._listed[0] != key:
-            runs = list_runs(self.models_dir)
-            self._listed = (key, runs, active_run(self.models_dir, runs))
-        return self._listed
+        listed = self._listed
+        if listed is None or listed[0] != key:
+            listed = self._listed = (key, {})
+        if kind not in listed[1]:
+            runs = runs_of.runs(self.models_dir)
+            listed[1][kind] = (runs, runs_of.active(self.models_dir, runs))
+        return listed[1][kind]
 
     def _folder_times(self) -> tuple:
         """Modification times of models/, active.json and each run folder and its files: a run appearing,
@@ -93,9 +109,10 @@ class ModelsController:
             paths += [folder, *(folder / name for name in FILES)]
         return tuple((str(p), p.stat().st_mtime_ns) for p in paths if p.exists())
 
-    def set_active_run(self, name: str) -> Run:
+    def set_active_run(self, name: str, kind: str = "affordance") -> Run:
+        """Make a run the one the app uses for its kind (the other kinds' choices stay)."""
         try:
-            return set_active(self.models_dir, name)
+            return _run_kind(kind).set_active(self.models_dir, name)
         except CheckpointError as exc:
             raise UserError(str(exc)) from None
 

@@ -37,8 +37,12 @@ class Metric:
     """A validation figure a model's eval events carry, as the Train tab shows it (value x scale, in unit)."""
 
     key: str
+    label: str
     unit: str
     scale: float = 1.0
+
+    def show(self, event: dict) -> str:
+        return f"{self.label} {event[self.key] * self.scale:.1f} {self.unit}"
 
 
 @dataclass(frozen=True)
@@ -49,23 +53,31 @@ class ModelKind:
     configs: tuple[type, ...]  # the config dataclasses whose settings the command takes
     build: Callable[[Mapping[str, Any]], Any]  # settings by field name -> the checked config (ConfigError)
     metrics: tuple[Metric, ...]  # what its evaluations report, shown in the log and the plot
+    # the eval events' count their curves are drawn against: the affordance model validates after an epoch, the
+    # policy every few hundred steps (several times an epoch)
+    axis: str = "epoch"
 
     def form(self) -> list[FormItem]:
         """The settings the Train tab's form shows, with the values it starts at."""
         return form_items(*self.configs)
 
+    def at(self, event: dict) -> str:
+        """Where in the run an eval event is: "epoch 3" or "step 500"."""
+        return f"{self.axis} {event[self.axis]}"
+
     def describe(self, event: dict) -> str:
         """One log line for an eval event."""
-        figures = ", ".join(f"{event[m.key] * m.scale:.1f} {m.unit}" for m in self.metrics)
-        return (f"epoch {event['epoch']}: train loss {event['train_loss']:.3f}, validation {figures} "
-                f"({event['elapsed_s']:.0f} s)")
+        figures = ", ".join(m.show(event) for m in self.metrics)
+        return f"{self.at(event)}: train loss {event['train_loss']:.3f}, validation {figures} ({event['elapsed_s']:.0f} s)"
 
 
 KINDS = {
     "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config,
-                            (Metric("val_pixel_error", "px"), Metric("val_depth_error_m", "cm", 100.0))),
+                            (Metric("val_pixel_error", "pixel error", "px"),
+                             Metric("val_depth_error_m", "depth error", "cm", 100.0))),
     "policy": ModelKind("policy", (PolicyTrainConfig, PolicyConfig), policy_configs,
-                        (Metric("val_nll", "nats"), Metric("val_gripper_accuracy", "% gripper", 100.0))),
+                        (Metric("val_nll", "action NLL", "nats"),
+                         Metric("val_gripper_accuracy", "gripper accuracy", "%", 100.0)), axis="step"),
 }
 
 

@@ -1,11 +1,14 @@
 """Train tab: launch training on the recordings, follow it live, pick the checkpoint in use.
 
-The form is made from the model kind's settings (train_job.KINDS, the config dataclasses' fields), the
-same ones `hulc2-app train <kind>` takes as flags.
+The Model dropdown picks the kind (train_job.KINDS); the form is made from that kind's settings (its config
+dataclasses' fields, the same ones `hulc2-app train <kind>` takes as flags) and the runs list shows that kind's
+runs. The curves and the status follow the job, whatever kind the dropdown shows meanwhile.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import threading
 from typing import Any
 
 import numpy as np
@@ -15,9 +18,10 @@ from hulc2_app.errors import Hulc2Error
 from hulc2_app.training.settings import FormItem
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.models import ModelsController
-from hulc2_app.ui.train_job import KINDS, TrainingJob
+from hulc2_app.ui.train_job import KINDS, ModelKind, TrainingJob
 
-KIND = "affordance"  # the one kind so far; the policy adds a choice
+FIRST_KIND = "affordance"  # the form a new page starts with: the model the policy's static encoder comes from
+USE = {"affordance": "Use for predictions", "policy": "Use for the agent"}  # what each kind's active run is for
 LOG_LINES = 12
 PLOT_COLOURS = ("#1c7ed6", "#f08c00", "#2f9e44")  # the validation metrics' curves, each on its own axis
 STATES = {"running": "Training", "done": "Finished", "failed": "Failed", "cancelled": "Cancelled"}
@@ -45,14 +49,20 @@ class TrainTab:
     def __init__(self, server: viser.ViserServer, models: ModelsController) -> None:
         self.server = server
         self.models = models
-        self.kind = KINDS[KIND]
+        # the form and the metric plot are rebuilt from GUI callbacks and from the job's reader threads
+        self._lock = threading.RLock()
+        self.kind = KINDS[FIRST_KIND]  # the kind the form and the runs list show
+        self._values: dict[str, dict[str, Any]] = {}  # each kind's form values, kept while another kind is shown
+        self.items: list[FormItem] = []
+        self.inputs: dict[str, Any] = {}  # the shown kind's GUI handles, by setting name
         self.data = server.gui.add_markdown("")
         with server.gui.add_folder("New run"):
-            self.name = server.gui.add_text("Run name", initial_value="", hint=f"empty: {KIND}-<date-time>")
-            self.items = self.kind.form()
-            self.inputs = {item.name: add_form_field(server, item) for item in self.items}  # by setting name
+            self.model = server.gui.add_dropdown("Model", options=tuple(KINDS), initial_value=self.kind.name)
+            self.name = server.gui.add_text("Run name", initial_value="", hint="")
+            self.settings = server.gui.add_folder(None)  # holds the kind's settings in place when they are rebuilt
             self.start = server.gui.add_button("Start training", color="green")
             self.start.on_click(lambda event: self._start(event.client))
+        self._show_form()
         self.cancel = server.gui.add_button("Cancel training", color="red", disabled=True)
         self.cancel.on_click(lambda event: self._cancel(event.client))
         self.progress = server.gui.add_progress_bar(0.0, color="teal")
@@ -60,55 +70,109 @@ class TrainTab:
         self.loss_plot = server.gui.add_uplot(
             no_points(1), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
             title="Training loss", scales={"x": {"time": False, "auto": True}, "y": {"auto": True}}, aspect=2.0)
-        self.metric_plot = server.gui.add_uplot(
-            no_points(len(self.kind.metrics)),
-            ({"label": "epoch"}, *({"label": f"val {m.unit}", "stroke": PLOT_COLOURS[i % len(PLOT_COLOURS)],
-                                    "scale": m.unit, "width": 2} for i, m in enumerate(self.kind.metrics))),
-            title="Validation error (held-out paraphrases)",
-            scales={"x": {"time": False, "auto": True}, **{m.unit: {"auto": True} for m in self.kind.metrics}},
-            axes=({}, *({"scale": m.unit, "label": m.unit, **({"side": 1} if i else {})}
-                        for i, m in enumerate(self.kind.metrics))), aspect=2.0)
+        self.curves = server.gui.add_folder(None)  # holds the metric plot in place when another kind's replaces it
+        self.metric_plot: Any = None
+        self.plotted: ModelKind | None = None  # the kind whose metrics the plot has series for
+        self._plot_for(self.kind)
         self.log = server.gui.add_markdown("")
         with server.gui.add_folder("Runs"):
             self.runs = server.gui.add_dropdown("Run", options=("(none)",))
-            self.use = server.gui.add_button("Use for predictions")
+            self.use = server.gui.add_button(USE[self.kind.name])
             self.use.on_click(lambda event: self._use(event.client))
             self.table = server.gui.add_markdown("")
+        self._listed: tuple[str, dict[str, str]] = (self.kind.name, {})  # (kind, run name by label) in the dropdown
+        self.model.on_update(lambda _: self._choose_kind(KINDS[self.model.value]))
         models.job_listeners.append(self._on_job)
         self.refresh_runs()
 
+    def _show_form(self) -> None:
+        """The shown kind's settings in the form (each at its default, or as last edited)."""
+        with self._lock:
+            for handle in self.inputs.values():
+                handle.remove()
+            kept = self._values.get(self.kind.name, {})
+            self.items = self.kind.form()
+            with self.settings:
+                self.inputs = {item.name: add_form_field(self.server, dataclasses.replace(
+                    item, initial=kept.get(item.name, item.initial))) for item in self.items}
+            self.name.hint = f"empty: {self.kind.name}-<date-time>"
+
+    def _choose_kind(self, kind: ModelKind) -> None:
+        with self._lock:
+            if kind is self.kind:
+                return
+            self._values[self.kind.name] = {name: handle.value for name, handle in self.inputs.items()}
+            self.kind = kind
+            self._show_form()
+            self.use.label = USE[kind.name]
+            if self.models.job is None:  # no run's curves to keep: the chosen kind's empty axes
+                self._plot_for(kind)
+        self.refresh_runs()
+
+    def _plot_for(self, kind: ModelKind) -> None:
+        """A metric plot with the kind's series (a uPlot's series are fixed once drawn, so another kind's plot
+        replaces it)."""
+        with self._lock:
+            if self.plotted is kind:
+                return
+            if self.metric_plot is not None:
+                self.metric_plot.remove()
+            metrics = kind.metrics
+            with self.curves:
+                self.metric_plot = self.server.gui.add_uplot(
+                    no_points(len(metrics)),
+                    ({"label": kind.axis}, *({"label": f"{m.label} ({m.unit})", "scale": m.unit, "width": 2,
+                                              "stroke": PLOT_COLOURS[i % len(PLOT_COLOURS)]}
+                                             for i, m in enumerate(metrics))),
+                    title="Validation (held-out paraphrases)",
+                    scales={"x": {"time": False, "auto": True}, **{m.unit: {"auto": True} for m in metrics}},
+                    axes=({}, *({"scale": m.unit, "label": m.unit, **({"side": 1} if i else {})}
+                                for i, m in enumerate(metrics))), aspect=2.0)
+            self.plotted = kind
+
     def refresh_runs(self) -> None:
-        runs = self.models.runs()
-        active = self.models.active_run()
-        self._run_names = {r.label: r.name for r in runs}
-        current = self.runs.value
-        self.runs.options = tuple(self._run_names) or ("(none)",)
-        if active is not None:
-            self.runs.value = active.label
-        elif current in self._run_names:
-            self.runs.value = current
-        metrics = self.kind.metrics
-        lines = ["| run | " + " | ".join(m.unit for m in metrics) + " | epochs | |", "|---" * (len(metrics) + 3) + "|"]
+        """The runs dropdown and table: the runs of the kind the Model dropdown shows."""
+        with self._lock:
+            kind = self.kind
+        runs = self.models.runs(kind.name)
+        active = self.models.active_run(kind.name)
+        names = {r.label: r.name for r in runs}
+        with self._lock:
+            if kind is not self.kind:
+                return  # the dropdown moved on meanwhile; its own refresh lists the runs
+            self._listed = (kind.name, names)
+            current = self.runs.value
+            self.runs.options = tuple(names) or ("(none)",)
+            if active is not None:
+                self.runs.value = active.label
+            elif current in names:
+                self.runs.value = current
+        metrics = kind.metrics
+        lines = ["| run | " + " | ".join(f"{m.label} ({m.unit})" for m in metrics) + " | validations | |",
+                 "|---" * (len(metrics) + 3) + "|"]
         for r in runs[:12]:
             figures = " | ".join(f"{r.best[m.key] * m.scale:.1f}" if r.best and m.key in r.best else "-"
                                  for m in metrics)
             mark = "**active**" if active is not None and r.name == active.name else ("unusable" if not r.usable else "")
             lines.append(f"| {r.name} | {figures} | {len(r.history)} | {mark} |")
-        self.table.content = "\n".join(lines) if runs else "No runs yet in `models/`."
+        self.table.content = "\n".join(lines) if runs else f"No {kind.name} runs yet in `models/`."
         windows = len(self.models.store.windows())
         self.data.content = (f"Data: `{self.models.recordings_dir}` · {windows} annotated windows · "
                              f"runs go to `{self.models.models_dir}/`")
 
     def _start(self, client) -> None:
+        with self._lock:
+            kind, items, inputs = self.kind, self.items, self.inputs
         try:
-            settings = {item.name: item.parse(self.inputs[item.name].value) for item in self.items}
-            job = self.models.start_training(name=self.name.value, kind=self.kind.name, **settings)
+            settings = {item.name: item.parse(inputs[item.name].value) for item in items}
+            job = self.models.start_training(name=self.name.value, kind=kind.name, **settings)
         except (Hulc2Error, TypeError, ValueError) as exc:  # TypeError, ValueError: a value the form cannot parse
             notify_error(client, exc)
             return
         self.start.disabled, self.cancel.disabled = True, False
-        # the previous run's curves go
-        self.loss_plot.data, self.metric_plot.data = no_points(1), no_points(len(self.kind.metrics))
+        with self._lock:  # the previous run's curves go
+            self._plot_for(kind)
+            self.loss_plot.data, self.metric_plot.data = no_points(1), no_points(len(kind.metrics))
         self._on_job(job)
 
     def _cancel(self, client) -> None:
@@ -118,12 +182,14 @@ class TrainTab:
             notify_error(client, exc)
 
     def _use(self, client) -> None:
-        name = self._run_names.get(self.runs.value)
+        with self._lock:
+            kind, names = self._listed
+            name = names.get(self.runs.value)
         if name is None:
-            notify_error(client, UserError("no run to use yet: train one first"))
+            notify_error(client, UserError(f"no {kind} run to use yet: train one first"))
             return
         try:
-            self.models.set_active_run(name)
+            self.models.set_active_run(name, kind)
         except UserError as exc:
             notify_error(client, exc)
             return
@@ -131,21 +197,24 @@ class TrainTab:
 
     def _on_job(self, job: TrainingJob) -> None:
         """Runs in the job's reader threads: the GUI handles are safe to set from any thread."""
+        kind = job.kind
         self.progress.value = 100.0 * job.progress
-        line = f"**{STATES[job.state]}** `{job.name}` · {100 * job.progress:.0f}%"
+        line = f"**{STATES[job.state]}** {kind.name} `{job.name}` · {100 * job.progress:.0f}%"
         if job.evals:
             last = job.evals[-1]
-            line += f" · epoch {last['epoch']}: " + ", ".join(f"{last[m.key] * m.scale:.1f} {m.unit}"
-                                                              for m in job.kind.metrics)
+            line += f" · {kind.at(last)}: " + ", ".join(m.show(last) for m in kind.metrics)
         if job.error:
             line += f"\n\n**Error:** {job.error}"
         self.status.content = line
         if job.losses:
             steps, losses = zip(*job.losses, strict=True)
             self.loss_plot.data = (np.array(steps, float), np.array(losses, float))
-        if job.evals:
-            self.metric_plot.data = (np.array([e["epoch"] for e in job.evals], float),
-                                     *(np.array([e[m.key] * m.scale for e in job.evals], float) for m in job.kind.metrics))
+        with self._lock:
+            self._plot_for(kind)
+            if job.evals:
+                self.metric_plot.data = (np.array([e[kind.axis] for e in job.evals], float),
+                                         *(np.array([e[m.key] * m.scale for e in job.evals], float)
+                                           for m in kind.metrics))
         self.log.content = "```\n" + "\n".join(list(job.log)[-LOG_LINES:]) + "\n```" if job.log else ""
         if not job.running:
             self.start.disabled, self.cancel.disabled = False, True

@@ -1,0 +1,54 @@
+"""Policy runs in a models folder: which are usable, and the one the agent acts with.
+
+The policy's run folders sit in models/ beside the affordance model's and the gripper encoders' (config.json
+says each one's kind); the chosen policy is models/active.json's "policy" key, next to the affordance model's
+"affordance" key (training/run_folder.py RunKind: listing, checking and choosing are the same for every kind).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from hulc2_app.affordance.runs import CheckpointError, check_weights
+from hulc2_app.policy.checkpoint import KIND, model_config, read_config
+from hulc2_app.policy.model import PolicyModel
+from hulc2_app.training.run_folder import WEIGHTS, Run, RunKind
+
+
+def check_policy(folder: str | Path) -> dict:
+    """A policy run's config.json once the run is known to load: this version's format, a model it can build
+    and weights that fit it (names and shapes, built on the meta device: no weights copied)."""
+    folder = Path(folder)
+    meta = read_config(folder)
+    config = model_config(meta, folder)
+    with torch.device("meta"):
+        model = PolicyModel(config)
+    check_weights(model, folder / WEIGHTS)
+    return meta
+
+
+def summary(best: dict) -> str:
+    """A kept validation in words: the action NLL per frame and the gripper accuracy."""
+    return f"{best['val_nll']:.1f} nats  {100 * best['val_gripper_accuracy']:.0f}% gripper"
+
+
+RUNS = RunKind(KIND, check_policy, CheckpointError, summary)
+
+
+def list_policies(models_dir: str | Path) -> list[Run]:
+    """Every policy run in the models folder, newest first; an unusable one says why in its problem."""
+    return RUNS.runs(models_dir)
+
+
+def active_policy(models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
+    """The policy the agent acts with: the chosen one if usable, else the newest usable one, else None;
+    `runs` is list_policies(models_dir) when the caller has it already."""
+    return RUNS.active(models_dir, runs)
+
+
+def set_active_policy(models_dir: str | Path, name: str) -> Run:
+    """Choose the policy the agent acts with (the affordance model's choice stays); CheckpointError, saying why,
+    for a run that is missing, not a policy or cannot be loaded."""
+    return RUNS.set_active(models_dir, name)
