@@ -2,7 +2,9 @@
 
 CALVIN's protocol: a subtask ends at the first step the oracle says done, or when its step budget is
 spent. `Episode` is that bookkeeping a step at a time, so the same code serves `rollout` (a loop,
-headless) and the app's sim thread (one step per 15 Hz tick).
+headless) and the app's sim thread (one step per 15 Hz tick). Steps an agent takes in its APPROACH phase
+(HULC++'s model-based controller bringing the hand near the object) do not count against the budget, as in
+the HULC++ paper; they are counted apart. The agent bounds its approach itself.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from hulc2_app.tasks.symbolic import snapshot
 
 StepHook = Callable[[np.ndarray, Observation, StepInfo], None]
 Failure = Literal["budget", "gave_up", "error", "stopped"]
+APPROACH = "approach"  # the phase whose steps the budget does not count
 
 
 @dataclass
@@ -36,6 +39,7 @@ class RolloutResult:
     reason: Failure | None = None  # why it failed: budget spent, agent gave up, an error, or stopped by the user
     error: str | None = None  # the agent's or the skill's message when it gave up or failed
     phase: str = ""  # the agent's phase at the end ("scripted", ...)
+    approach_steps: int = 0  # steps in the approach phase, outside `steps` and the budget
 
 
 class Episode:
@@ -53,6 +57,7 @@ class Episode:
         self.max_steps, self.finish = max_steps, finish
         self.start = snapshot(env)
         self.steps = 0
+        self.approach_steps = 0
         self.succeeded = False
         self.result: RolloutResult | None = None
         try:
@@ -73,7 +78,10 @@ class Episode:
         except Hulc2Error as exc:  # a skill that cannot go on, an invalid action, a model that fails
             self._end("error", str(exc))
             return None
-        self.steps += 1
+        if self.agent.phase == APPROACH:  # the phase that produced this action
+            self.approach_steps += 1
+        else:
+            self.steps += 1
         if not self.succeeded and task_done(self.task, self.start, snapshot(self.env)):
             self.succeeded = True
             if not self.finish:
@@ -94,7 +102,7 @@ class Episode:
         if self.succeeded:  # what happens after success (finish) does not undo it
             reason, error = None, None
         self.result = RolloutResult(self.task.name, self.instruction, self.succeeded, self.steps, reason, error,
-                                    self.agent.phase)
+                                    self.agent.phase, self.approach_steps)
         return self.result
 
 

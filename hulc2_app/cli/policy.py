@@ -107,7 +107,8 @@ def _evaluate(args: argparse.Namespace) -> dict:
         raise UsageError(f"no task {', '.join(unknown)} in the catalog (`hulc2-app tasks` lists them)")
     paraphrases = read_paraphrases(args.paraphrases) if args.paraphrases else None
     encoders = FeatureEncoders.for_policy(read_config(args.checkpoint))
-    PolicyAgent(args.checkpoint, encoders)  # refuses a bad checkpoint before any rollout
+    # refuses a bad checkpoint before any rollout; its sentence encoder then serves every trial's agent
+    language = PolicyAgent(args.checkpoint, encoders).language
     bar = None
     if not args.quiet:
         from tqdm import tqdm
@@ -116,7 +117,7 @@ def _evaluate(args: argparse.Namespace) -> dict:
     # a state policy looks at no image: its trials run on physics alone, without the offscreen renderer
     env = None if encoders is not None else PlayTableEnv(SimConfig(render=False))
     try:
-        result = evaluate_policy(lambda env, seed: PolicyAgent(args.checkpoint, encoders, seed=seed),
+        result = evaluate_policy(lambda env, seed: PolicyAgent(args.checkpoint, encoders, language, seed=seed),
                                  [TASKS[t] for t in args.tasks] if args.tasks else None, args.trials, args.seed,
                                  args.start, paraphrases,
                                  progress=None if bar is None else lambda _: bar.update(), env=env)

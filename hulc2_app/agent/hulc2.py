@@ -1,0 +1,270 @@
+"""The HULC++ agent (the HULC++ paper, Mees et al. 2022): the affordance model says where, a model-based
+controller takes the hand there, the learned HULC policy does the interaction.
+
+Per instruction: open the gripper if it is closed on nothing (a held block stays held), predict the
+affordance once on the static image, aim at the predicted 3D point plus an approach offset, and move there
+with top-down waypoints through a safe height (tasks/waypoints.py follow) only if the predicted pixel is
+more than epsilon pixels from the projected TCP; then hand over to the policy with the same instruction.
+The approach's steps report phase "approach", which the rollout does not count against the step budget
+(agent/rollout.py).
+
+make_agent builds any agent behind the rollout API by kind: hulc2 (the above), hulc (the policy alone),
+expert (the scripted skills, the ceiling) and approach (the model-based approach only: what the policy adds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from hulc2_app.agent.expert import ExpertAgent
+from hulc2_app.agent.protocol import Agent, AgentGaveUp
+from hulc2_app.agent.rollout import APPROACH
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.sim.observation import Observation
+from hulc2_app.sim.rotations import yaw_of
+from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.skills import SAFE_Z
+from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, Waypoint, follow, unwrap_yaw
+
+if TYPE_CHECKING:  # the predictor's module needs torch, which only the learned kinds load
+    from hulc2_app.affordance.predict import Prediction
+    from hulc2_app.sim.cameras import CameraCalibration
+
+POLICY, DONE = "policy", "done"
+OPEN, CLOSED = 1.0, -1.0
+KINDS = ("hulc2", "hulc", "expert", "approach")
+
+# make_agent's product for evaluate_policy: a fresh agent on env, seeded
+AgentFactory = Callable[[PlayTableEnv, int], Agent]
+
+
+class Predictor(Protocol):
+    """The affordance model as the agent uses it (affordance/predict.py AffordancePredictor)."""
+
+    def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
+        ...
+
+
+class AgentKindError(Hulc2Error, ValueError):
+    """An agent that cannot be built as asked (unknown kind, a checkpoint missing); the message says why."""
+
+
+@dataclass(frozen=True)
+class Hulc2Config:
+    """Every constant of HULC++ control; the paper's simulation values, mapped onto our table's axes."""
+
+    epsilon_px: float = 15.0  # approach only if the predicted pixel is farther than this from the projected TCP
+    # m, added to the predicted point. The paper's sim offset is [0, -0.025, 0.05]; our policy learnt to finish
+    # from our skills' handover states, which lie 5 cm straight above the predicted point (median over the 43
+    # tasks: [0.001, -0.003, 0.052]); 5 cm up lands 2.3 cm from them, the paper's 2.5 cm aside 3.3-3.5 cm
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    # m: a closed hand this wide holds something (a block: 3.6 cm; closed on nothing: 0); the paper's agent
+    # opens a closed gripper first, which would drop the block a place or stack instruction is about
+    holding_width: float = 0.01
+    rise: float = 0.03  # m, straight up first, clear of whatever the hand touches
+    safe_z: float = SAFE_Z  # transit height across the table (the skills' own)
+    tolerance: float = 0.01  # m: a waypoint is reached within this (else it stalls or runs out of steps)
+    waypoint_steps: int = 200  # most steps one waypoint is tracked
+    speed: float = 0.6  # fraction of the largest rel step
+    open_steps: int = 7  # steps holding still with the gripper opening, when it was closed
+
+
+@dataclass(frozen=True)
+class Target:
+    """The affordance prediction for one instruction and where the approach aims."""
+
+    pixel: np.ndarray  # (u, v) in the 200x200 static image
+    depth: float
+    sigma: float
+    world: np.ndarray  # the deprojected 3D point
+    target: np.ndarray  # world + offset, inside the workspace
+    tcp_pixel: np.ndarray  # the projected TCP at the start
+    distance_px: float  # predicted pixel to projected TCP
+
+    def to_dict(self) -> dict:
+        return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist(),
+                "target": self.target.tolist(), "tcp_pixel": self.tcp_pixel.tolist(), "distance_px": self.distance_px}
+
+
+def approach_waypoints(tcp: np.ndarray, target: np.ndarray | None, yaw: float, gripper_closed: bool,
+                       config: Hulc2Config = Hulc2Config(), holding: bool = False) -> list[Waypoint]:
+    """Top-down waypoints with the gripper open (closed while holding a block): (open in place,) up, up to the
+    safe height, across above the target, down to it; consecutive duplicates (a hand already high) dropped.
+    target None (the hand is near enough): no motion, only the opening of a closed gripper."""
+    grip = CLOSED if holding else OPEN
+    yaw = float(np.clip(unwrap_yaw(yaw), YAW_LOW, YAW_HIGH))
+    tcp = np.asarray(tcp, float)
+    waypoints = [Waypoint(tcp, yaw, OPEN, max_steps=0, wait=config.open_steps)] if gripper_closed else []
+    if target is None:
+        return waypoints
+    target = np.asarray(target, float)
+    transit = max(config.safe_z, tcp[2] + config.rise, target[2])
+    last = tcp
+    for point in map(np.asarray, ([*tcp[:2], tcp[2] + config.rise], [*tcp[:2], transit], [*target[:2], transit])):
+        if np.linalg.norm(point - last) >= config.tolerance:
+            waypoints.append(Waypoint(point, yaw, grip, config.tolerance, config.speed, max_steps=config.waypoint_steps))
+            last = point
+    waypoints.append(Waypoint(target, yaw, grip, config.tolerance, config.speed, max_steps=config.waypoint_steps))
+    return waypoints
+
+
+class ModelBasedApproach:
+    """Predict once, then (beyond epsilon) the waypoint approach to the target; the shared part of hulc2 and
+    approach. Reads the live env for the TCP, the controller target and the static camera's calibration."""
+
+    def __init__(self, env: PlayTableEnv, predictor: Predictor, config: Hulc2Config = Hulc2Config()) -> None:
+        self.env, self.predictor, self.config = env, predictor, config
+        self.target: Target | None = None
+        self.steps = 0
+        self._actions: Iterator[np.ndarray] = iter(())
+
+    def plan(self, instruction: str, obs: Observation) -> bool:
+        """Predict the affordance on obs and plan the approach; True when there is one to follow."""
+        image = obs.get("rgb_static")
+        if image is None:
+            raise Hulc2Error("the HULC++ agent needs the static camera's image; this environment does not render")
+        calibration = self.env.camera_calibrations()["static"]
+        prediction = self.predictor.predict(image, instruction, calibration)
+        tcp = self.env.tcp_pose()[0]
+        tcp_pixel = calibration.project(tcp)[:2]
+        target = np.clip(prediction.world + np.asarray(self.config.offset), *self.env.config.workspace)
+        distance = float(np.linalg.norm(prediction.pixel - tcp_pixel))
+        self.target = Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target,
+                             tcp_pixel, distance)
+        self.steps = 0
+        # the gripper action in effect (-1 closed) and the fingers' width (robot_obs: ROBOT_OBS_NAMES)
+        shut = obs["robot_obs"][-1] < 0
+        holding = shut and obs["robot_obs"][6] >= self.config.holding_width
+        closed = shut and not holding
+        moving = distance > self.config.epsilon_px
+        if not moving and not closed:
+            self._actions = iter(())
+            return False
+        waypoints = approach_waypoints(tcp, target if moving else None, yaw_of(self.env.target_pose()[1]), closed,
+                                       self.config, holding)
+        self._actions = follow(self.env, iter(waypoints))
+        return True
+
+    def next_action(self) -> np.ndarray | None:
+        """The approach's next rel action, None once it is over."""
+        action = next(self._actions, None)
+        if action is not None:
+            self.steps += 1
+        return action
+
+
+class Hulc2Agent:
+    """HULC++: the model-based approach (phase "approach"), then the learned policy (phase "policy")."""
+
+    def __init__(self, env: PlayTableEnv, predictor: Predictor, policy: Agent, config: Hulc2Config = Hulc2Config()) -> None:
+        self.approach = ModelBasedApproach(env, predictor, config)
+        self.policy = policy
+        self.phase = POLICY
+        self._instruction = ""
+        self._policy_steps = 0
+
+    def reset(self, instruction: str, obs: Observation, task: Task | None = None) -> None:
+        """Predict where to go and plan the approach; the task is not read (the words alone)."""
+        self._instruction, self._policy_steps = instruction, 0
+        self.phase = APPROACH if self.approach.plan(instruction, obs) else POLICY
+        if self.phase == POLICY:
+            self.policy.reset(instruction, obs)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        if self.phase == APPROACH:
+            action = self.approach.next_action()
+            if action is not None:
+                return action
+            self.phase = POLICY  # hand over: the policy starts from the state the approach left
+            self.policy.reset(self._instruction, obs)
+        self._policy_steps += 1
+        return self.policy.act(obs)
+
+    def info(self) -> dict:
+        target = self.approach.target
+        return {"phase": self.phase, "prediction": target.to_dict() if target else None,
+                "steps": {APPROACH: self.approach.steps, POLICY: self._policy_steps}}
+
+
+class ApproachAgent:
+    """The model-based approach alone, then it gives up: how far prediction and controller get by themselves."""
+
+    def __init__(self, env: PlayTableEnv, predictor: Predictor, config: Hulc2Config = Hulc2Config()) -> None:
+        self.approach = ModelBasedApproach(env, predictor, config)
+        self.phase = DONE
+
+    def reset(self, instruction: str, obs: Observation, task: Task | None = None) -> None:
+        self.phase = APPROACH if self.approach.plan(instruction, obs) else DONE
+
+    def act(self, obs: Observation) -> np.ndarray:
+        action = self.approach.next_action() if self.phase == APPROACH else None
+        if action is None:
+            self.phase = DONE
+            raise AgentGaveUp("the model-based approach ended; this agent has no learned policy to go on")
+        return action
+
+    def info(self) -> dict:
+        target = self.approach.target
+        return {"phase": self.phase, "prediction": target.to_dict() if target else None,
+                "steps": {APPROACH: self.approach.steps}}
+
+
+def agent_factory(kind: str, affordance: str | Path | None = None, policy: str | Path | None = None,
+                  config: Hulc2Config = Hulc2Config()) -> AgentFactory:
+    """Load what a kind needs once (AgentKindError or CheckpointError now, before any rollout) and return
+    make(env, seed): a fresh agent for one rollout."""
+    if kind not in KINDS:
+        raise AgentKindError(f"unknown agent {kind!r}; choose one of {', '.join(KINDS)}")
+    if kind == "expert":
+        return lambda env, seed: ExpertAgent(env, rng=np.random.default_rng(seed))
+    make_policy = language = None
+    if kind in ("hulc2", "hulc"):
+        make_policy, language = _policy_maker(kind, policy)
+    predictor = _predictor(kind, affordance, language) if kind in ("hulc2", "approach") else None
+    if kind == "hulc":
+        return lambda env, seed: make_policy(seed)
+    if kind == "approach":
+        return lambda env, seed: ApproachAgent(env, predictor, config)
+    return lambda env, seed: Hulc2Agent(env, predictor, make_policy(seed), config)
+
+
+def make_agent(kind: str, env: PlayTableEnv, affordance: str | Path | None = None, policy: str | Path | None = None,
+               seed: int = 0, config: Hulc2Config = Hulc2Config()) -> Agent:
+    """One agent of a kind (hulc2, hulc, expert, approach) on env, with the checkpoints it needs."""
+    return agent_factory(kind, affordance, policy, config)(env, seed)
+
+
+def _checkpoint(kind: str, what: str, folder: str | Path | None) -> Path:
+    if folder is None:
+        raise AgentKindError(f"the {kind} agent needs a trained {what} checkpoint; choose one")
+    if not Path(folder).is_dir():
+        raise AgentKindError(f"the {what} checkpoint {folder} does not exist")
+    return Path(folder)
+
+
+def _predictor(kind: str, folder: str | Path | None, language=None) -> Predictor:
+    from hulc2_app.affordance.predict import AffordancePredictor  # torch: only for the learned kinds
+    from hulc2_app.affordance.runs import read_config
+
+    folder = _checkpoint(kind, "affordance", folder)
+    if language is not None and read_config(folder)["language_model"] != language.name:
+        language = None  # trained with another sentence encoder: it loads its own
+    return AffordancePredictor(folder, language)
+
+
+def _policy_maker(kind: str, folder: str | Path | None) -> tuple[Callable[[int], Agent], object]:
+    """(seed -> a PolicyAgent, the sentence encoder they share)."""
+    from hulc2_app.policy.agent import PolicyAgent
+    from hulc2_app.policy.checkpoint import read_config
+    from hulc2_app.policy.encoders import FeatureEncoders
+
+    folder = _checkpoint(kind, "policy", folder)
+    encoders = FeatureEncoders.for_policy(read_config(folder))
+    first = PolicyAgent(folder, encoders)  # checks the checkpoint now; its sentence encoder serves every agent
+    return (lambda seed: PolicyAgent(folder, encoders, first.language, seed=seed)), first.language
