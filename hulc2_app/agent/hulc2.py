@@ -25,7 +25,7 @@ from hulc2_app.agent.expert import ExpertAgent
 from hulc2_app.agent.protocol import Agent, AgentGaveUp
 from hulc2_app.agent.rollout import APPROACH
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import yaw_of
 from hulc2_app.tasks.catalog import Task
@@ -39,6 +39,7 @@ if TYPE_CHECKING:  # the predictor's module needs torch, which only the learned 
 POLICY, DONE = "policy", "done"
 OPEN, CLOSED = 1.0, -1.0
 KINDS = ("hulc2", "hulc", "expert", "approach")
+_GRIPPER_WIDTH, _GRIPPER_ACTION = ROBOT_OBS_NAMES.index("gripper_width"), ROBOT_OBS_NAMES.index("gripper_action")
 
 # make_agent's product for evaluate_policy: a fresh agent on env, seeded
 AgentFactory = Callable[[PlayTableEnv, int], Agent]
@@ -138,9 +139,8 @@ class ModelBasedApproach:
         self.target = Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target,
                              tcp_pixel, distance)
         self.steps = 0
-        # the gripper action in effect (-1 closed) and the fingers' width (robot_obs: ROBOT_OBS_NAMES)
-        shut = obs["robot_obs"][-1] < 0
-        holding = shut and obs["robot_obs"][6] >= self.config.holding_width
+        shut = obs["robot_obs"][_GRIPPER_ACTION] < 0  # the gripper action in effect: -1 closed
+        holding = shut and obs["robot_obs"][_GRIPPER_WIDTH] >= self.config.holding_width
         closed = shut and not holding
         moving = distance > self.config.epsilon_px
         if not moving and not closed:
