@@ -190,7 +190,8 @@ def _toy_data(samples: int = 8):
     frames = np.random.default_rng(0).integers(0, 255, (samples, 64, 64, 3), dtype=np.uint8)
     part = Samples(np.zeros(samples, int), np.arange(samples), np.full((samples, 2), 100.0, np.float32),
                    np.ones(samples, np.float32), ["open the drawer"] * samples, np.arange(samples),
-                   [("open the drawer",)] * samples)
+                   [("open the drawer",)] * samples, -np.ones(samples, np.float32), np.zeros(samples, np.float32),
+                   np.zeros((samples, 3), np.float32))
     return AffordanceData([{"rgb_static": frames}], ["toy"], part, part, 64)
 
 

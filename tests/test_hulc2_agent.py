@@ -1,6 +1,7 @@
 """The HULC++ agent on the real table with the demo checkpoints: predict once, approach only beyond epsilon,
 then the policy; the approach's steps stay outside the step budget."""
 
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -8,7 +9,9 @@ import numpy as np
 import pytest
 
 from hulc2_app.agent.hulc2 import AgentKindError, Hulc2Agent, Hulc2Config, agent_factory, approach_waypoints, make_agent
+from hulc2_app.agent.protocol import AgentGaveUp
 from hulc2_app.agent.rollout import rollout
+from hulc2_app.sim.rotations import wrap_angle, yaw_of
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.skills import SAFE_Z
 from hulc2_app.tasks.start_states import sample_start
@@ -50,7 +53,9 @@ def test_a_hulc2_rollout_approaches_then_hands_over_and_the_approach_is_not_budg
     prediction = info["prediction"]
     assert prediction["distance_px"] > DEFAULTS.epsilon_px  # home is far from the red block
     target = np.array(prediction["target"])
-    np.testing.assert_allclose(target, np.array(prediction["world"]) + DEFAULTS.offset, atol=1e-9)
+    style = prediction["style"]  # the demo run's: play's way to a block on the table, open and from above
+    assert style["gripper"] == 1.0 and style["offset"][2] > 0.03 and style["similarity"] > 0.5
+    np.testing.assert_allclose(target, np.array(prediction["world"]) + style["offset"], atol=1e-9)
     # the hand was handed over at the target (the waypoint's 1 cm tolerance, and a little settling)
     assert np.linalg.norm(approached[-1] - target) < 0.015
 
@@ -77,17 +82,43 @@ def test_the_approach_agent_stops_after_the_approach_with_no_budgeted_step(rende
     assert "model-based approach ended" in result.error
 
 
-def test_approach_waypoints_rise_cross_at_the_safe_height_and_open_a_closed_gripper_first():
+def test_approach_waypoints_rise_cross_at_the_safe_height_setting_the_gripper_first():
     tcp, target = np.array([0.4, 0.0, 0.05]), np.array([0.5, 0.2, 0.08])
-    waypoints = approach_waypoints(tcp, target, yaw=0.0, gripper_closed=True)
+    waypoints = approach_waypoints(tcp, target, yaw=0.0, grip=1.0, set_gripper_first=True)
     assert waypoints[0].max_steps == 0 and waypoints[0].wait > 0  # open in place, before moving
     points = np.array([w.pos for w in waypoints[1:]])
     np.testing.assert_allclose(points, [[0.4, 0.0, 0.08], [0.4, 0.0, SAFE_Z], [0.5, 0.2, SAFE_Z], target])
-    assert all(w.gripper == 1.0 and w.tolerance == 0.01 and w.max_steps == 200 for w in waypoints[1:])
-    high = approach_waypoints(np.array([0.4, 0.0, 0.30]), target, yaw=0.0, gripper_closed=False)
-    (opening,) = approach_waypoints(tcp, None, yaw=0.0, gripper_closed=True)  # near enough: only open the hand
+    assert all(w.gripper == 1.0 for w in waypoints) and all(w.max_steps == 200 for w in waypoints[1:])
+    high = approach_waypoints(np.array([0.4, 0.0, 0.30]), target, yaw=1.5, grip=-1.0)
+    (opening,) = approach_waypoints(tcp, None, yaw=0.0, grip=1.0, set_gripper_first=True)  # near: only the gripper
     np.testing.assert_allclose(opening.pos, tcp)
     np.testing.assert_allclose([w.pos for w in high], [[0.4, 0.0, 0.33], [0.5, 0.2, 0.33], target])  # one rise
+    assert all(w.gripper == -1.0 and w.yaw == pytest.approx(1.5) for w in high)  # closed all the way, turned to the heading
+
+
+def test_the_approach_comes_the_way_play_came_and_a_run_without_styles_the_papers_way(render_env, tmp_path):
+    """The demo run's styles: to a button with the fingers closed, head-on; without approach.json the paper's
+    open gripper and the hand's own heading."""
+    task = get_task("turn_on_red_light")
+    plain = tmp_path / "no-styles"
+    shutil.copytree(AFFORDANCE, plain, ignore=shutil.ignore_patterns("approach.json"))
+    for folder, closed in ((AFFORDANCE, True), (plain, False)):
+        render_env.reset(scene=sample_start(task, np.random.default_rng(2)))
+        obs = render_env.observe()
+        agent = make_agent("approach", render_env, affordance=folder)
+        agent.reset(task.eval[0], obs)
+        style = agent.info()["prediction"]["style"]
+        assert (style is not None) == closed
+        grips = []
+        while agent.phase == "approach":
+            try:
+                obs, _ = render_env.step(agent.act(obs))
+            except AgentGaveUp:
+                break
+            grips.append(obs["robot_obs"][-1])
+        assert grips and all((g < 0) == closed for g in grips[-5:])
+        if closed:
+            assert style["yaw"] is not None and abs(wrap_angle(yaw_of(render_env.tcp_pose()[1]) - style["yaw"])) < 0.1
 
 
 def test_a_held_block_stays_held_through_the_approach(render_env, hulc2):

@@ -51,3 +51,29 @@ def test_recordings_tab_marks_a_labelled_frame():
     marked = mark(image, np.array([5.5, 9.2]))
     assert tuple(marked[9, 5]) == (255, 230, 0) and marked[9, 9].any() and not image.any()
     assert mark(image, np.array([np.nan, np.nan])) is image and mark(image, np.array([40.0, 3.0])) is image
+
+
+def test_a_release_labels_placing_and_a_window_is_labelled_only_by_its_own_interaction(recorded, physics_env, tmp_path):
+    from hulc2_app.annotate.labels import extract_recording, window_interaction
+    from hulc2_app.annotate.store import AnnotationStore
+
+    _, _, path, _, spans, _ = recorded
+    (lift, l0, l1), (place, p0, p1), (press, b0, b1) = spans
+    with Recording(path) as rec:
+        frames = list(rec.iter_frames(images=False))
+        found = list(find_interactions(frames, physics_env))
+        assert [i.kind for i in found] == ["grasp", "release", "press"]
+        grasp, release, button = found
+        assert p0 <= release.frame <= p1 and release.since == grasp.frame
+        assert [i.grip for i in found] == [1.0, -1.0, -1.0]  # open to grasp, closed to carry and to press
+        assert grasp.approach[2] > 0.02 and button.approach[2] > 0.02  # play's hand came down from above
+        assert window_interaction(found, l0, l1) is grasp and window_interaction(found, b0, b1) is button
+        # a window that starts while the block is still carried is about the press, not the release before it
+        assert window_interaction(found, release.frame - 10, b1) is button
+        assert window_interaction(found, l0, p1) is grasp  # picked and placed inside one window: the grasp
+        store = AnnotationStore(tmp_path / "place.sqlite3")
+        store.register_recording(rec.recording_id, path, len(rec), rec.control_hz)
+        store.add(rec.recording_id, p0, p1, place.train[0], task=place.name, source="auto")
+        labels = extract_recording(rec, store, physics_env, horizon=30, frames=frames)
+    assert len(labels) > 0 and set(labels.task) == {place.name} and set(labels.interaction_frame) == {release.frame}
+    assert set(labels.grip) == {-1.0} and np.allclose(labels.world, release.point)

@@ -29,13 +29,17 @@ class Samples:
     text: list[str]
     window: np.ndarray
     paraphrases: list[tuple[str, ...]]  # training may use any of these for the sample (text among them)
+    grip: np.ndarray  # the gripper command on the way to the labelled interaction (+1 open, -1 closed)
+    yaw: np.ndarray  # the hand's heading at it (rad)
+    approach: np.ndarray  # (N, 3) m: the hand a few frames before it, relative to the labelled point
 
     def __len__(self) -> int:
         return len(self.frame)
 
     def subset(self, index: np.ndarray) -> Samples:
         return Samples(self.recording[index], self.frame[index], self.uv[index], self.depth[index],
-                       [self.text[i] for i in index], self.window[index], [self.paraphrases[i] for i in index])
+                       [self.text[i] for i in index], self.window[index], [self.paraphrases[i] for i in index],
+                       self.grip[index], self.yaw[index], self.approach[index])
 
 
 @dataclass
@@ -80,7 +84,9 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
         paraphrases.append(TASKS[task].train if not val and task in TASKS and text in TASKS[task].train
                            else (texts[-1],))
     everything = Samples(rec, np.array(labels.frame), np.array(labels.static_uv, np.float32).reshape(-1, 2),
-                         np.array(labels.static_depth, np.float32), texts, window, paraphrases)
+                         np.array(labels.static_depth, np.float32), texts, window, paraphrases,
+                         np.array(labels.grip, np.float32), np.array(labels.yaw, np.float32),
+                         np.array(labels.approach, np.float32).reshape(-1, 3))
     train_idx = np.flatnonzero(~is_val)
     if data_fraction < 1.0:
         rng = np.random.default_rng(seed)

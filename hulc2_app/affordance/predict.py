@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from hulc2_app.affordance.approach_style import ApproachStyle, StyleTable, read_styles
 from hulc2_app.affordance.preprocess import STATIC_PIXELS, decode_pixel, preprocess
 from hulc2_app.affordance.runs import CheckpointError, build_model, load_weights, read_config
 from hulc2_app.language import clean_instruction
@@ -25,9 +26,11 @@ class Prediction:
     depth: float  # metres along the static camera's axis
     sigma: float
     world: np.ndarray  # deprojected 3D point
+    style: ApproachStyle | None = None  # how play came to such an interaction (None: the run has no styles)
 
     def to_dict(self) -> dict:
-        return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist()}
+        return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist(),
+                "style": self.style.to_dict() if self.style else None}
 
 
 class AffordancePredictor:
@@ -50,6 +53,7 @@ class AffordancePredictor:
 
             encoder = SentenceEncoder(meta["language_model"])
         self.encoder = encoder
+        self.styles = StyleTable(read_styles(folder), encoder)
 
     @torch.no_grad()
     def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
@@ -66,4 +70,4 @@ class AffordancePredictor:
         depth = float(mu[0]) * self.meta["depth_std"] + self.meta["depth_mean"]
         sigma = float(torch.exp(log_sigma[0])) * self.meta["depth_std"]
         world = calibration.deproject(pixel[0], pixel[1], depth)
-        return Prediction(heat, pixel, depth, sigma, np.asarray(world))
+        return Prediction(heat, pixel, depth, sigma, np.asarray(world), self.styles.nearest(language[0].cpu().numpy()))

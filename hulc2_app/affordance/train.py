@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hulc2_app.affordance.approach_style import approach_styles, write_styles
 from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours
 from hulc2_app.affordance.config import TrainConfig
 from hulc2_app.affordance.counterfactual import counterfactuals
@@ -183,6 +184,7 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
     run = RunFolder(out) if runtime.is_main else None
     events = EventLog(log if runtime.is_main else None)
     if run is not None:
+        write_styles(run.path, approach_styles(data.train))
         run.write_config({"format_version": FORMAT_VERSION, "kind": KIND, "language_model": language_model,
                           "depth_mean": depth_mean, "depth_std": depth_std, "train": asdict(config),
                           "model": config.model.to_dict(), "train_samples": len(data.train),

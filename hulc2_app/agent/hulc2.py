@@ -1,10 +1,13 @@
 """The HULC++ agent (the HULC++ paper, Mees et al. 2022): the affordance model says where, a model-based
 controller takes the hand there, the learned HULC policy does the interaction.
 
-Per instruction: open the gripper if it is closed on nothing (a held block stays held), predict the
-affordance once on the static image, aim at the predicted 3D point plus an approach offset, and move there
-with top-down waypoints through a safe height (tasks/waypoints.py follow) only if the predicted pixel is
-more than epsilon pixels from the projected TCP; then hand over to the policy with the same instruction.
+Per instruction: predict the affordance once on the static image, aim at the predicted 3D point plus an
+approach offset, and move there with top-down waypoints through a safe height (tasks/waypoints.py follow)
+only if the predicted pixel is more than epsilon pixels from the projected TCP; then hand over to the
+policy with the same instruction. The paper opens the gripper first; we set it the way play came to such
+an interaction, and turn the hand to play's heading where play's is the same every time (the affordance
+run's approach style, affordance/approach_style.py: closed to press or push, open to grasp; a held block
+stays held). A run without styles approaches the paper's way.
 The approach's steps report phase "approach", which the rollout does not count against the step budget
 (agent/rollout.py).
 
@@ -22,7 +25,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.protocol import Agent, AgentGaveUp
+from hulc2_app.agent.protocol import KINDS, Agent, AgentFactory, AgentGaveUp
 from hulc2_app.agent.rollout import APPROACH
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
@@ -38,11 +41,7 @@ if TYPE_CHECKING:  # the predictor's module needs torch, which only the learned 
 
 POLICY, DONE = "policy", "done"
 OPEN, CLOSED = 1.0, -1.0
-KINDS = ("hulc2", "hulc", "expert", "approach")
 _GRIPPER_WIDTH, _GRIPPER_ACTION = ROBOT_OBS_NAMES.index("gripper_width"), ROBOT_OBS_NAMES.index("gripper_action")
-
-# make_agent's product for evaluate_policy: a fresh agent on env, seeded
-AgentFactory = Callable[[PlayTableEnv, int], Agent]
 
 
 class Predictor(Protocol):
@@ -87,21 +86,22 @@ class Target:
     target: np.ndarray  # world + offset, inside the workspace
     tcp_pixel: np.ndarray  # the projected TCP at the start
     distance_px: float  # predicted pixel to projected TCP
+    style: dict | None = None  # how the hand comes (affordance/approach_style.py), None: the paper's way
 
     def to_dict(self) -> dict:
         return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist(),
-                "target": self.target.tolist(), "tcp_pixel": self.tcp_pixel.tolist(), "distance_px": self.distance_px}
+                "target": self.target.tolist(), "tcp_pixel": self.tcp_pixel.tolist(), "distance_px": self.distance_px,
+                "style": self.style}
 
 
-def approach_waypoints(tcp: np.ndarray, target: np.ndarray | None, yaw: float, gripper_closed: bool,
-                       config: Hulc2Config = Hulc2Config(), holding: bool = False) -> list[Waypoint]:
-    """Top-down waypoints with the gripper open (closed while holding a block): (open in place,) up, up to the
-    safe height, across above the target, down to it; consecutive duplicates (a hand already high) dropped.
-    target None (the hand is near enough): no motion, only the opening of a closed gripper."""
-    grip = CLOSED if holding else OPEN
+def approach_waypoints(tcp: np.ndarray, target: np.ndarray | None, yaw: float, grip: float,
+                       config: Hulc2Config = Hulc2Config(), set_gripper_first: bool = False) -> list[Waypoint]:
+    """Top-down waypoints holding the gripper command `grip`: (the gripper set to it in place,) up, up to the
+    safe height, across above the target, down to it, turning to `yaw` on the way; consecutive duplicates (a
+    hand already high) dropped. target None (the hand is near enough): no motion, only the gripper set."""
     yaw = float(np.clip(unwrap_yaw(yaw), YAW_LOW, YAW_HIGH))
     tcp = np.asarray(tcp, float)
-    waypoints = [Waypoint(tcp, yaw, OPEN, max_steps=0, wait=config.open_steps)] if gripper_closed else []
+    waypoints = [Waypoint(tcp, yaw, grip, max_steps=0, wait=config.open_steps)] if set_gripper_first else []
     if target is None:
         return waypoints
     target = np.asarray(target, float)
@@ -122,32 +122,42 @@ class ModelBasedApproach:
     def __init__(self, env: PlayTableEnv, predictor: Predictor, config: Hulc2Config = Hulc2Config()) -> None:
         self.env, self.predictor, self.config = env, predictor, config
         self.target: Target | None = None
+        self.prediction: Prediction | None = None  # the model's full output (the heatmap), for display
         self.steps = 0
+        self.left: float | None = None  # m, the hand to its target once the approach is over (None: none ran)
+        self._moving = False
         self._actions: Iterator[np.ndarray] = iter(())
 
     def plan(self, instruction: str, obs: Observation) -> bool:
         """Predict the affordance on obs and plan the approach; True when there is one to follow."""
         image = obs.get("rgb_static")
+        if image is None:  # the step before ran without images (a headless approach): render this state
+            image = self.env.observe().get("rgb_static")
         if image is None:
             raise Hulc2Error("the HULC++ agent needs the static camera's image; this environment does not render")
         calibration = self.env.camera_calibrations()["static"]
         prediction = self.predictor.predict(image, instruction, calibration)
+        self.prediction = prediction
         tcp = self.env.tcp_pose()[0]
         tcp_pixel = calibration.project(tcp)[:2]
-        target = np.clip(prediction.world + np.asarray(self.config.offset), *self.env.config.workspace)
+        style = getattr(prediction, "style", None)
+        offset = style.offset if style is not None and style.offset is not None else self.config.offset
+        target = np.clip(prediction.world + np.asarray(offset), *self.env.config.workspace)
         distance = float(np.linalg.norm(prediction.pixel - tcp_pixel))
         self.target = Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target,
-                             tcp_pixel, distance)
-        self.steps = 0
+                             tcp_pixel, distance, style.to_dict() if style is not None else None)
+        self.steps, self.left = 0, None
         shut = obs["robot_obs"][_GRIPPER_ACTION] < 0  # the gripper action in effect: -1 closed
         holding = shut and obs["robot_obs"][_GRIPPER_WIDTH] >= self.config.holding_width
-        closed = shut and not holding
-        moving = distance > self.config.epsilon_px
-        if not moving and not closed:
+        # a held block stays held; else play's gripper command for such an interaction (the paper's: open)
+        grip = CLOSED if holding else (style.gripper if style is not None else OPEN)
+        yaw = style.yaw if style is not None and style.yaw is not None else yaw_of(self.env.target_pose()[1])
+        change = shut != (grip < 0)
+        moving = self._moving = distance > self.config.epsilon_px
+        if not moving and not change:
             self._actions = iter(())
             return False
-        waypoints = approach_waypoints(tcp, target if moving else None, yaw_of(self.env.target_pose()[1]), closed,
-                                       self.config, holding)
+        waypoints = approach_waypoints(tcp, target if moving else None, yaw, grip, self.config, change)
         self._actions = follow(self.env, iter(waypoints))
         return True
 
@@ -156,6 +166,8 @@ class ModelBasedApproach:
         action = next(self._actions, None)
         if action is not None:
             self.steps += 1
+        elif self._moving and self.left is None:
+            self.left = float(np.linalg.norm(self.env.tcp_pose()[0] - self.target.target))
         return action
 
 
@@ -182,6 +194,8 @@ class Hulc2Agent:
             if action is not None:
                 return action
             self.phase = POLICY  # hand over: the policy starts from the state the approach left
+            if "rgb_static" not in obs:  # the approach ran without images (headless): the policy needs them
+                obs = self.approach.env.observe()
             self.policy.reset(self._instruction, obs)
         self._policy_steps += 1
         return self.policy.act(obs)
@@ -189,7 +203,7 @@ class Hulc2Agent:
     def info(self) -> dict:
         target = self.approach.target
         return {"phase": self.phase, "prediction": target.to_dict() if target else None,
-                "steps": {APPROACH: self.approach.steps, POLICY: self._policy_steps}}
+                "steps": {APPROACH: self.approach.steps, POLICY: self._policy_steps}, "approach_left_m": self.approach.left}
 
 
 class ApproachAgent:
@@ -212,7 +226,7 @@ class ApproachAgent:
     def info(self) -> dict:
         target = self.approach.target
         return {"phase": self.phase, "prediction": target.to_dict() if target else None,
-                "steps": {APPROACH: self.approach.steps}}
+                "steps": {APPROACH: self.approach.steps}, "approach_left_m": self.approach.left}
 
 
 def agent_factory(kind: str, affordance: str | Path | None = None, policy: str | Path | None = None,

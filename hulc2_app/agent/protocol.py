@@ -7,13 +7,17 @@ rollout, not the agent, decides success, by asking the oracle after every step.
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.observation import Observation
 from hulc2_app.tasks.catalog import Task
+
+if TYPE_CHECKING:  # the env imports MuJoCo; the protocol is read by modules that need neither
+    from hulc2_app.sim.env import PlayTableEnv
 
 
 class AgentGaveUp(Hulc2Error):
@@ -39,3 +43,8 @@ class Agent(Protocol):
     def info(self) -> dict:
         """A few JSON-friendly facts about the agent's current state, for display."""
         ...
+
+
+KINDS = ("hulc2", "hulc", "expert", "approach")  # the agents agent/hulc2.py make_agent builds
+# make(env, seed): a fresh agent on env for one rollout or chain, seeded (its own draws repeat with the seed)
+AgentFactory = Callable[["PlayTableEnv", int], Agent]

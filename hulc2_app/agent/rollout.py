@@ -9,6 +9,7 @@ the HULC++ paper; they are counted apart. The agent bounds its approach itself.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -47,14 +48,16 @@ class Episode:
 
     finish: after success keep stepping until the agent stops by itself or the budget ends (scripted
     play: the skill releases the block and rises, so the next task starts from rest); still a success.
+    approach_images: render the cameras on approach steps; headless nobody looks at them, and rendering is
+    most of a step's time on a CPU (the agent renders the state it hands over in).
     """
 
     def __init__(self, env: PlayTableEnv, agent: Agent, task: Task, instruction: str, max_steps: int,
-                 obs: Observation, finish: bool = False) -> None:
+                 obs: Observation, finish: bool = False, approach_images: bool = True) -> None:
         if max_steps < 1:
             raise Hulc2Error(f"a rollout needs a step budget of at least 1 step, not {max_steps}")
         self.env, self.agent, self.task, self.instruction = env, agent, task, instruction
-        self.max_steps, self.finish = max_steps, finish
+        self.max_steps, self.finish, self.approach_images = max_steps, finish, approach_images
         self.start = snapshot(env)
         self.steps = 0
         self.approach_steps = 0
@@ -71,7 +74,9 @@ class Episode:
             return None
         try:
             action = self.agent.act(obs)
-            obs, info = self.env.step(action)  # an invalid action raises ActionError and changes nothing
+            images = self.approach_images or self.agent.phase != APPROACH
+            with contextlib.nullcontext() if images else self.env.without_images():
+                obs, info = self.env.step(action)  # an invalid action raises ActionError and changes nothing
         except AgentGaveUp as exc:
             self._end("gave_up", str(exc))
             return None
@@ -107,13 +112,17 @@ class Episode:
 
 
 def rollout(env: PlayTableEnv, agent: Agent, task: Task, instruction: str, max_steps: int,
-            on_step: StepHook | None = None, finish: bool = False) -> RolloutResult:
+            on_step: StepHook | None = None, finish: bool = False, approach_images: bool = True,
+            on_start: Callable[[Observation], None] | None = None) -> RolloutResult:
     """Run the agent on the task from the current state until the oracle says done or max_steps.
 
-    on_step(action, observation after it, info) is called after every step (recording, display).
+    on_start(first observation) once the agent is reset, on_step(action, observation after it, info) after
+    every step (recording, display); approach_images as in Episode.
     """
     obs = env.observe()
-    episode = Episode(env, agent, task, instruction, max_steps, obs, finish)
+    episode = Episode(env, agent, task, instruction, max_steps, obs, finish, approach_images)
+    if on_start is not None:
+        on_start(obs)
     while (stepped := episode.advance(obs)) is not None:
         action, obs, info = stepped
         if on_step is not None:

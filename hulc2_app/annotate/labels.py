@@ -4,8 +4,15 @@ Walking a recording in order: when the gripper command goes from open to closed 
 touch something within the next few frames (a grasp), or when a closed gripper first touches
 something ("mask on close": pressing a button, pushing a block or a handle), the TCP's world point at
 that moment labels the frames before it (at most `horizon`, never before the gripper last opened):
-its static-camera pixel and depth, and its pixel in each frame's gripper camera. Only frames inside
-language-annotated windows are kept, each with its window's instruction.
+its static-camera pixel and depth, and its pixel in each frame's gripper camera. Beyond the paper, a
+closed hand that opens on a block it holds (a release: placing, stacking) labels the frames since its
+grasp, so placing instructions get a target too. Only frames inside language-annotated windows are
+kept, each with its window's instruction, and a window's frames only by the interaction it is about
+(window_interaction), not by the end of the task before it.
+
+Each label also says how the hand came to it: the gripper command it held on the way (open for a grasp,
+closed for a press or while carrying a block), its heading there and where it was APPROACH_FRAMES before
+(relative to the point), which the HULC++ agent's approach copies (affordance/approach_style.py).
 """
 
 from __future__ import annotations
@@ -25,9 +32,13 @@ from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.sim.contacts import fingers_in_contact
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.observation import Frame
+from hulc2_app.sim.rotations import euler_to_mat, yaw_of
 
 DEFAULT_HORIZON = DATA.label_horizon
 CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the close command
+# frames before an interaction at which the hand's place is kept: a third of a second at 15 Hz, where play's
+# hand is about to make its last move in (5-6 cm above a block or a button, 2-7 cm beside a handle or a block)
+APPROACH_FRAMES = 5
 
 
 @dataclass(frozen=True)
@@ -36,8 +47,15 @@ class Interaction:
 
     frame: int
     point: np.ndarray  # TCP world position then
-    kind: str  # "grasp" or "press"
-    since: int  # first frame that may be labelled by it (after the last opening)
+    kind: str  # "grasp", "press" or "release"
+    since: int  # first frame that may be labelled by it (after the last opening; for a release, its grasp)
+    yaw: float  # the hand's heading then (rad)
+    approach: np.ndarray  # the TCP APPROACH_FRAMES before (not before `since`), minus point
+
+    @property
+    def grip(self) -> float:
+        """The gripper command held on the way here: open before a grasp, closed to press or to carry."""
+        return 1.0 if self.kind == "grasp" else -1.0
 
 
 @dataclass
@@ -54,6 +72,9 @@ class LabelSet:
     gripper_uv: list[np.ndarray] = field(default_factory=list)  # NaN where the point is out of view
     world: list[np.ndarray] = field(default_factory=list)
     interaction_frame: list[int] = field(default_factory=list)
+    grip: list[float] = field(default_factory=list)  # the interaction's Interaction.grip
+    yaw: list[float] = field(default_factory=list)  # the hand's heading at the interaction
+    approach: list[np.ndarray] = field(default_factory=list)  # the interaction's Interaction.approach
     skipped: list[str] = field(default_factory=list)  # "path: why" for recordings that could not be read
 
     def __len__(self) -> int:
@@ -75,6 +96,8 @@ class LabelSet:
             gripper_uv=np.array(self.gripper_uv, dtype=np.float32).reshape(-1, 2),
             world=np.array(self.world, dtype=np.float32).reshape(-1, 3),
             interaction_frame=np.array(self.interaction_frame, dtype=np.int64),
+            grip=np.array(self.grip, dtype=np.float32), yaw=np.array(self.yaw, dtype=np.float32),
+            approach=np.array(self.approach, dtype=np.float32).reshape(-1, 3),
         )
         return path
 
@@ -98,8 +121,9 @@ def static_calibration(recording: Recording) -> CameraCalibration:
 
 
 def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Interaction]:
-    """Grasps and presses in a recording's frames (no images needed), in order."""
+    """Grasps, presses and releases in a recording's frames (no images needed), in order."""
     last_open = 0
+    grasped: int | None = None  # the frame of the grasp the hand still holds
     waiting_for_touch = False  # closed on nothing: the first touch later is a press or a push
     previous = 1.0
     for k, frame in enumerate(frames):
@@ -107,18 +131,34 @@ def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Intera
         if gripper > 0:
             if previous <= 0:
                 last_open = k
+                if grasped is not None and _holds(frame, env):  # closed -> open on a held block: a release
+                    yield _interaction(frames, k, "release", grasped)
+            grasped = None
             waiting_for_touch = False
         elif previous > 0:  # open -> closed: a grasp if the fingers meet something while closing
             if _touches_while_closing(frames, k, env):
-                yield Interaction(k, frames[k]["robot_obs"][:3].copy(), "grasp", last_open)
+                grasped = k
+                yield _interaction(frames, k, "grasp", last_open)
             else:
                 waiting_for_touch = True
         elif waiting_for_touch:
             env.set_state(frame["state"])
             if fingers_in_contact(env):
-                yield Interaction(k, frame["robot_obs"][:3].copy(), "press", last_open)
+                yield _interaction(frames, k, "press", last_open)
                 waiting_for_touch = False
         previous = gripper
+
+
+def _interaction(frames: list[Frame], k: int, kind: str, since: int) -> Interaction:
+    robot = frames[k]["robot_obs"]
+    point = robot[:3].copy()
+    before = frames[max(since, k - APPROACH_FRAMES)]["robot_obs"][:3]
+    return Interaction(k, point, kind, since, yaw_of(euler_to_mat(robot[3:6])), before - point)
+
+
+def _holds(frame: Frame, env: PlayTableEnv) -> bool:
+    env.set_state(frame["state"])
+    return fingers_in_contact(env)
 
 
 def _touches_while_closing(frames: list[Frame], k: int, env: PlayTableEnv) -> bool:
@@ -129,6 +169,24 @@ def _touches_while_closing(frames: list[Frame], k: int, env: PlayTableEnv) -> bo
         if fingers_in_contact(env):
             return True
     return False
+
+
+def window_interaction(interactions: list[Interaction], start: int, end: int,
+                       horizon: int = DEFAULT_HORIZON) -> Interaction | None:
+    """The interaction a window's instruction is about, which alone labels the window's frames: the last one
+    inside the window, or the grasp of a release inside it that was grasped inside it too (a rotation, a pick
+    and place). A window that starts before its task may hold the end of the task before (a block released,
+    a button pressed); labelling its first frames with that would teach the model, and the approach style,
+    the wrong place for the instruction. A window with none inside takes the next one whose frames reach it."""
+    inside = [i for i in interactions if start < i.frame <= end]
+    if not inside:
+        return next((i for i in interactions if i.frame > end and max(i.since, i.frame - horizon) <= end), None)
+    last = inside[-1]
+    if last.kind == "release":
+        grasp = next((i for i in inside if i.kind == "grasp" and i.frame == last.since), None)
+        if grasp is not None:
+            return grasp
+    return last
 
 
 def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTableEnv,
@@ -142,11 +200,13 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
     if frames is None:
         frames = list(recording.iter_frames(images=False))
     static = static_calibration(recording)
-    for interaction in find_interactions(frames, env):
+    interactions = list(find_interactions(frames, env))
+    own = {w.id: window_interaction(interactions, w.start_frame, w.end_frame, horizon) for w in windows}
+    for interaction in interactions:
         first = max(interaction.since, interaction.frame - horizon)
         u, v, depth = static.project(interaction.point)
         for f in range(first, interaction.frame):
-            covering = [w for w in windows if w.start_frame <= f <= w.end_frame]
+            covering = [w for w in windows if w.start_frame <= f <= w.end_frame and own[w.id] is interaction]
             if not covering:
                 continue
             env.set_state(frames[f]["state"])
@@ -164,6 +224,9 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
                 out.gripper_uv.append(np.array([gu, gv]) if visible else np.array([np.nan, np.nan]))
                 out.world.append(interaction.point)
                 out.interaction_frame.append(interaction.frame)
+                out.grip.append(interaction.grip)
+                out.yaw.append(interaction.yaw)
+                out.approach.append(interaction.approach)
     return out
 
 

@@ -95,10 +95,11 @@ def _train(args: argparse.Namespace) -> dict | None:
 
 
 def _evaluate(args: argparse.Namespace) -> dict:
+    from hulc2_app.evaluate.paraphrases import read_paraphrases
+    from hulc2_app.evaluate.tasks import evaluate_policy
     from hulc2_app.policy.agent import PolicyAgent
     from hulc2_app.policy.checkpoint import read_config
     from hulc2_app.policy.encoders import FeatureEncoders
-    from hulc2_app.policy.evaluate import evaluate_policy, read_paraphrases
     from hulc2_app.sim.env import PlayTableEnv
     from hulc2_app.tasks.catalog import TASKS
 

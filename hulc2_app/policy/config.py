@@ -18,7 +18,7 @@ from hulc2_app.training.device import DEVICES
 from hulc2_app.training.settings import ConfigError, FormField, check_settings, setting, split_values
 
 OBS_KINDS = ("vision", "state")
-STARTS = ("home", "handover")  # where `evaluate policy` starts a trial (policy/evaluate.py)
+STARTS = ("home", "handover")  # where `evaluate policy` starts a trial (evaluate/tasks.py)
 MAX_STEPS = 180  # a trial's step budget: CALVIN's 360 steps at 30 Hz, 12 s
 ACTION_MODES = ("sample", "mode", "mean")
 

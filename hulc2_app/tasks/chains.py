@@ -7,7 +7,7 @@ stops at the first subtask the oracle does not see done within its step budget (
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +20,8 @@ from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task, get_task
 from hulc2_app.tasks.symbolic import SymbolicState, apply_effects, satisfied, symbolic_from_layout
 
+# how one subtask of a chain is tried: the rollout's result (run_chain's default: the agent with the catalog wording)
+Attempt = Callable[[Task], RolloutResult]
 CHAIN_LENGTH = 5
 SUBTASK_STEPS = 240  # step budget per subtask: 16 s at 15 Hz (CALVIN gives 360 steps at 30 Hz, 12 s)
 
@@ -97,24 +99,29 @@ def instruction_for(task: Task, held_out: bool = False) -> str:
 
 
 def run_chain(env: PlayTableEnv, chain: Chain, agent: Agent | None = None, max_steps: int = SUBTASK_STEPS,
-              held_out: bool = False) -> ChainResult:
-    """Reset to the chain's layout and give the agent (default: the scripted expert) its subtasks in turn
-    until one fails."""
-    agent = ExpertAgent(env) if agent is None else agent
+              held_out: bool = False, attempt: Attempt | None = None) -> ChainResult:
+    """Reset to the chain's layout and try its subtasks in turn until one fails. attempt(task) tries one
+    (the benchmark's: its own wording, recording and diagnosis); by default the agent (the scripted expert
+    unless given) is rolled out with the catalog paraphrase for max_steps."""
+    actor = ExpertAgent(env) if agent is None else agent
+
+    def by_default(task: Task) -> RolloutResult:
+        return rollout(env, actor, task, instruction_for(task, held_out), max_steps)
+
     env.reset(scene=chain.scene)
     runs: list[RolloutResult] = []
     for name in chain.tasks:
-        task = get_task(name)
-        run = rollout(env, agent, task, instruction_for(task, held_out), max_steps)
+        run = (attempt or by_default)(get_task(name))
         runs.append(run)
         if not run.success:
             break
     return ChainResult(chain.tasks, runs)
 
 
-def success_rates(results: list[ChainResult], length: int = CHAIN_LENGTH) -> tuple[list[float], float]:
-    """Share of chains completing at least 1..length tasks in a row, and the average length."""
-    done = np.array([r.completed for r in results])
+def success_rates(results: Sequence[ChainResult | int], length: int = CHAIN_LENGTH) -> tuple[list[float], float]:
+    """Share of chains completing at least 1..length tasks in a row, and the average length (of chain
+    results, or of the numbers of subtasks they completed)."""
+    done = np.array([r if isinstance(r, int) else r.completed for r in results])
     rates = [float(np.mean(done >= k)) for k in range(1, length + 1)]
     return rates, float(done.mean()) if len(done) else 0.0
 
