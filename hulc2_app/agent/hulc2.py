@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.protocol import KINDS, Agent, AgentFactory, AgentGaveUp
+from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, Agent, AgentFactory, AgentGaveUp
 from hulc2_app.agent.rollout import APPROACH
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
@@ -238,9 +238,9 @@ def agent_factory(kind: str, affordance: str | Path | None = None, policy: str |
     if kind == "expert":
         return lambda env, seed: ExpertAgent(env, rng=np.random.default_rng(seed))
     make_policy = language = None
-    if kind in ("hulc2", "hulc"):
+    if "policy" in CHECKPOINTS[kind]:
         make_policy, language = _policy_maker(kind, policy)
-    predictor = _predictor(kind, affordance, language) if kind in ("hulc2", "approach") else None
+    predictor = _predictor(kind, affordance, language) if "affordance" in CHECKPOINTS[kind] else None
     if kind == "hulc":
         return lambda env, seed: make_policy(seed)
     if kind == "approach":

@@ -46,5 +46,8 @@ class Agent(Protocol):
 
 
 KINDS = ("hulc2", "hulc", "expert", "approach")  # the agents agent/hulc2.py make_agent builds
+# the trained models each kind acts with, by model kind (make_agent's affordance= and policy=)
+CHECKPOINTS: dict[str, tuple[str, ...]] = {"hulc2": ("affordance", "policy"), "hulc": ("policy",), "expert": (),
+                                           "approach": ("affordance",)}
 # make(env, seed): a fresh agent on env for one rollout or chain, seeded (its own draws repeat with the seed)
 AgentFactory = Callable[["PlayTableEnv", int], Agent]

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.protocol import CHECKPOINTS, KINDS
 from hulc2_app.cli.common import AddCommand, UsageError
 from hulc2_app.config import FOLDERS
 
@@ -17,8 +17,7 @@ MAX_RESULT_BYTES = 200_000_000
 
 def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | None:
     """The chosen checkpoint, else the active one of its kind in models (the Train tab's choice)."""
-    needs = {"affordance": ("hulc2", "approach"), "policy": ("hulc2", "hulc")}[what]
-    if kind not in needs:
+    if what not in CHECKPOINTS[kind]:
         return None
     if chosen:
         return chosen

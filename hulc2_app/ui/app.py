@@ -11,9 +11,10 @@ from pathlib import Path
 from hulc2_app.config import FOLDERS
 from hulc2_app.ui.access import AccessPolicy, new_token, start_viser_server, url_host
 from hulc2_app.ui.affordance_tab import AffordanceTab
+from hulc2_app.ui.agent_tab import AgentTab
 from hulc2_app.ui.controller import AppController
 from hulc2_app.ui.recordings_tab import RecordingsTab
-from hulc2_app.ui.scene_view import SceneView
+from hulc2_app.ui.scene_view import SceneView, as_tuple
 from hulc2_app.ui.teleop_tab import TeleopTab
 from hulc2_app.ui.train_tab import TrainTab
 
@@ -91,7 +92,10 @@ class App:
             self.train = TrainTab(self.server, self.controller.models)
         with tabs.add_tab("Affordance"):
             self.affordance = AffordanceTab(self.server, self.controller, self.recordings.current_frame)
+        with tabs.add_tab("Agent"):
+            self.agent = AgentTab(self.server, self.controller.agent)
         self.teleop.on_recording_saved = lambda path: self.recordings.select_newest()
+        self.controller.agent.run_listeners.append(self._gizmo_to_goal)
         self.controller.teleop.loop.add_listener(lambda env, obs, info: self.view.update(env))
         self.server.on_client_connect(SceneView.default_camera)
         self.controller.start()
@@ -103,8 +107,16 @@ class App:
         host = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host, host)
         return f"http://{host}:{self.policy.port}/?token={self.policy.token}"
 
+    def _gizmo_to_goal(self, taken_over: bool) -> None:
+        """After an agent's run teleop holds the arm where it is: the gizmo goes there, so that grabbing it
+        next moves the arm from there (unless the user has it in hand: a gizmo move ended the run)."""
+        if not taken_over:
+            pos, wxyz = self.controller.teleop.goal_pose()
+            self.teleop.gizmo.position, self.teleop.gizmo.wxyz = as_tuple(pos), as_tuple(wxyz)
+
     def close(self) -> None:
         self.affordance.close()
+        self.agent.close()
         self.controller.close()
         self.server.stop()
 

@@ -1,8 +1,9 @@
 """AppController: the app's server side, one controller per concern (what the tabs and tests call).
 
 `teleop` drives the live robot and records it, `recordings` browses and annotates the recordings
-folder, `models` trains and loads the affordance model; each tab calls only its own. What needs two of
-them (a prediction on the live camera or on the frame shown in the Recordings tab) lives here.
+folder, `models` trains and loads the affordance model, `agent` lets an agent act in the live sim
+instead of teleop; each tab calls only its own. What needs two of them (a prediction on the live
+camera or on the frame shown in the Recordings tab) lives here.
 Errors are `Hulc2Error`s with messages meant for the user; the tabs show them as notifications.
 """
 
@@ -19,6 +20,7 @@ from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS, SimConfig
 from hulc2_app.record.recovery import RecoveryResult, recover_all
 from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.ui.agent import AgentController
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.recordings import FrameLabel, RecordingRow, RecordingsController
@@ -46,7 +48,7 @@ class AffordanceView:
 
 
 class AppController:
-    """The environment, the annotation store and the three controllers built on them."""
+    """The environment, the annotation store and the four controllers built on them."""
 
     def __init__(self, recordings: str | Path = FOLDERS.recordings, config: SimConfig = SimConfig(),
                  models: str | Path = FOLDERS.models) -> None:
@@ -58,6 +60,7 @@ class AppController:
         self.recordings = RecordingsController(self.recordings_dir, self.store)
         self.teleop = TeleopController(self.env, self.recordings_dir, on_saved=self.recordings.register)
         self.models = ModelsController(models, self.recordings_dir, self.store)
+        self.agent = AgentController(self.teleop, self.models, self.recordings_dir, on_saved=self.recordings.register)
         self._live_calibration = None
 
     def start(self) -> None:
@@ -65,6 +68,7 @@ class AppController:
 
     def close(self) -> None:
         self.models.close()
+        self.agent.close()
         self.teleop.close()
         self.recordings.close()
         self.env.close()

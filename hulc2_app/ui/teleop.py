@@ -75,12 +75,14 @@ class TeleopController:
         if self._session is not None:
             raise UserError("stop the recording before resetting: a recording is one reset-free stream")
 
-        def apply(env: PlayTableEnv) -> None:
-            self.loop.obs = env.reset(seed=int(seed))
-            self.loop.sync_goal_to_target()
-            self.loop.gripper = 1.0
+        self.loop.call(lambda env: self.reset_here(env, seed=int(seed)))
 
-        self.loop.call(apply)
+    def reset_here(self, env: PlayTableEnv, **reset) -> None:
+        """In the sim thread: env.reset(**reset), an acting agent stopped, the teleop goal and an open gripper
+        where the arm now is."""
+        self.loop.obs = env.reset(**reset)
+        self.loop.sync_goal_to_target()
+        self.loop.gripper = 1.0
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self.loop.call(lambda env: env.tcp_pose())

@@ -1,0 +1,232 @@
+"""Agent tab: type an instruction (or run a seeded chain) and watch an agent act in the live sim.
+
+While it acts: the static camera with the heatmap of its affordance prediction and the argmax (cyan), the
+predicted point and the approach's target in the 3D view, its phase and steps against the budget, the
+oracle's verdict the moment it holds, and a row per subtask of a chain. Stop, or moving the gizmo, gives
+the arm back to teleop. The tab refreshes from a sim listener a few times a second, drawing in its own
+thread, so the sim keeps its 15 Hz.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+import viser
+
+from hulc2_app.agent.protocol import KINDS
+from hulc2_app.errors import Hulc2Error
+from hulc2_app.language import clean_instruction
+from hulc2_app.tasks.catalog import CATALOG
+from hulc2_app.ui.agent import AgentController
+from hulc2_app.ui.errors import notify_error
+from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
+from hulc2_app.ui.scene_view import as_tuple
+
+SUGGEST = "(a catalog wording)"
+AUTO = "auto (from the words)"
+REFRESH_EVERY = 3  # sim steps between refreshes while an agent acts: 5 Hz at 15 Hz
+IDLE_PERIOD_S = 0.5  # the status line's refresh otherwise (loading, a verdict)
+TARGET_COLOR = (255, 255, 255)
+RESULTS = {"success": "✅ success", "budget": "❌ out of steps", "gave_up": "❌ gave up", "error": "⚠️ error",
+           "stopped": "⏹ stopped", "running": "▶ running", "pending": "·"}
+
+
+def models_text(status: dict) -> str:
+    """The chosen agent and the checkpoints it acts with, by name."""
+    if not status["models"]:
+        return f"**{status['kind']}**: the scripted skills (needs no model; the ceiling)"
+    parts = [f"{what} `{name}`" if name else f"{what}: none (train one or choose one in the Train tab)"
+             for what, name in status["models"].items()]
+    return f"**{status['kind']}** acts with " + " · ".join(parts)
+
+
+def status_text(status: dict) -> str:
+    """The run's live state: instruction, phase, steps against the budget, prediction, verdict, recording."""
+    lines = []
+    if status["loading"]:
+        lines.append(f"⏳ {status['loading']}")
+    if status["load_error"]:
+        lines.append(f"⚠️ {status['load_error']}")
+    if status["instruction"] is None:
+        return "\n\n".join(lines or ["Type an instruction and press Run."])
+    lines.append(f"**{status['instruction']}** · judged by the oracle as `{status['judged']['task']}`")
+    phase = f"phase **{status['phase']}**" if status["phase"] else "phase -"
+    steps = f"step {status['steps']} / {status['budget']}"
+    if status["approach_steps"]:
+        steps += f" · {status['approach_steps']} approach steps (outside the budget)"
+    lines.append(f"{status['run_kind']} · {phase} · {steps}")
+    p = status["prediction"]
+    if p is not None:
+        lines.append(f"prediction: pixel ({p['pixel'][0]:.0f}, {p['pixel'][1]:.0f}) · depth {100 * p['depth']:.1f} "
+                     f"± {100 * p['sigma']:.1f} cm · {p['distance_px']:.0f} px from the TCP")
+    if status["verdict"] is not None:
+        lines.append(("✅ " if status["verdict"]["success"] else "❌ ") + f"**{status['verdict']['text']}**")
+    if status["chain"] and not status["running"]:
+        lines.append(f"chain (seed {status['seed']}): {status['completed']} of {len(status['chain'])} in a row")
+    recording = status["recording"]
+    if recording["frames"] is not None:
+        lines.append(f"🔴 recording · {recording['frames']} frames")
+    if recording["saved"]:
+        lines.append(f"recording saved: `{recording['saved'].rsplit('/', 1)[-1]}` (Recordings tab)")
+    if recording["failure"]:
+        lines.append(f"⚠️ {recording['failure']}")
+    return "\n\n".join(lines)
+
+
+def chain_table(rows: list[dict]) -> str:
+    """A chain's subtasks as markdown rows: instruction, result, steps."""
+    if not rows:
+        return ""
+    lines = ["| # | instruction | result | steps |", "|---|---|---|---|"]
+    for i, row in enumerate(rows, 1):
+        steps = f"{row['steps']}" + (f" (+{row['approach_steps']})" if row["approach_steps"] else "")
+        lines.append(f"| {i} | {row['instruction']} | {RESULTS.get(row['result'], row['result'])} | {steps} |")
+    return "\n".join(lines)
+
+
+def overlay(rgb: np.ndarray, prediction, target) -> np.ndarray:
+    """The static image with the prediction's heatmap, its argmax (cyan) and the projected TCP the agent started
+    from (white): how far the approach has to go."""
+    image = mark(heat_overlay(rgb, prediction.heatmap), target.tcp_pixel, radius=4, color=TARGET_COLOR)
+    return mark(image, prediction.pixel, radius=6, color=PREDICTION_COLOR)
+
+
+class AgentTab:
+    def __init__(self, server: viser.ViserServer, controller: AgentController) -> None:
+        self.server = server
+        self.controller = controller
+        self.kind = server.gui.add_dropdown("Agent", options=KINDS, initial_value=controller.kind)
+        self.kind.on_update(lambda event: self._set_kind(event.client))
+        self.models = server.gui.add_markdown("")
+        self.text = server.gui.add_text("Instruction", initial_value="lift the red block from the table")
+        self.text.on_update(lambda event: self._judge_later())
+        self.suggestions = server.gui.add_dropdown("Suggestions", options=(SUGGEST, *(t.train[0] for t in CATALOG)))
+        self.suggestions.on_update(lambda event: self._suggest())
+        self.judge_as = server.gui.add_dropdown("Judge as", options=(AUTO, *(t.name for t in CATALOG)))
+        self.judge_as.on_update(lambda event: self._judge_later())
+        self.judged = server.gui.add_markdown("")
+        self.record = server.gui.add_checkbox("Record this run", initial_value=False)
+        run = server.gui.add_button("Run", color="green")
+        run.on_click(lambda event: self._run(event.client))
+        stop = server.gui.add_button("Stop", color="red")
+        stop.on_click(lambda event: self.controller.stop())
+        with server.gui.add_folder("Chain"):
+            self.seed = server.gui.add_number("Chain seed", initial_value=0, step=1)
+            chain = server.gui.add_button("Run a chain")
+            chain.on_click(lambda event: self._run_chain(event.client))
+        self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
+        self.status = server.gui.add_markdown("")
+        self.chain = server.gui.add_markdown("")
+        self.marker = server.scene.add_icosphere("/agent/prediction", radius=0.015, color=PREDICTION_COLOR,
+                                                 visible=False)
+        self.target_marker = server.scene.add_icosphere("/agent/target", radius=0.008, color=TARGET_COLOR,
+                                                        visible=False)
+        self._shown: dict[str, object] = {}
+        self._rgb: np.ndarray | None = None  # the latest static image while an agent acts
+        self.frame: np.ndarray | None = None  # the camera frame the image was last drawn on
+        self._was_running = False
+        self._wake = threading.Event()
+        self._closed = threading.Event()
+        self._judge_lock = threading.Lock()
+        self._judge_later(load=False)  # the models load once the user edits or picks, not at every app start
+        controller.loop.add_listener(self._on_step)
+        threading.Thread(target=self._refresh_loop, name="agent-tab", daemon=True).start()
+
+    def close(self) -> None:
+        self._closed.set()
+        self._wake.set()
+
+    # callbacks run in viser's thread pool: they only call the controller
+    def _set_kind(self, client) -> None:
+        try:
+            self.controller.set_kind(self.kind.value)
+        except Hulc2Error as exc:
+            notify_error(client, exc)
+        self._wake.set()
+
+    def _suggest(self) -> None:
+        if self.suggestions.value != SUGGEST:
+            self.text.value = self.suggestions.value
+            self._judge_later()
+
+    def _judge_task(self) -> str | None:
+        return None if self.judge_as.value == AUTO else self.judge_as.value
+
+    def _judge_later(self, load: bool = True) -> None:
+        """Show which task the oracle will judge by (the first free-text instruction loads a sentence
+        encoder: a thread, so typing is not held up); load: the agent starts loading meanwhile."""
+        threading.Thread(target=self._judge, args=(self.text.value, self._judge_task(), load), daemon=True).start()
+
+    def _judge(self, text: str, task: str | None, load: bool) -> None:
+        with self._judge_lock:
+            if (text, task) != (self.text.value, self._judge_task()):
+                return  # typed on since
+            try:
+                judged = self.controller.judge.judge(clean_instruction(text), task)
+                self.judged.content = f"judged by the oracle as: **{judged.describe()}**"
+            except (Hulc2Error, ValueError) as exc:
+                self.judged.content = f"cannot judge this instruction: {exc}"
+            if load and not self.controller.running:
+                self.controller.prepare()
+
+    def _run(self, client) -> None:
+        try:
+            self.controller.run(self.text.value, self._judge_task(), record=self.record.value)
+        except Hulc2Error as exc:
+            notify_error(client, exc)
+        self._wake.set()
+
+    def _run_chain(self, client) -> None:
+        try:
+            self.controller.run_chain(int(self.seed.value), record=self.record.value)
+        except Hulc2Error as exc:
+            notify_error(client, exc)
+        self._wake.set()
+
+    # sim thread: only hand the frame over
+    def _on_step(self, env, obs, info) -> None:
+        if self.controller.running and self.controller.loop.steps % REFRESH_EVERY == 0:
+            self._rgb = obs["rgb_static"]
+            self._wake.set()
+
+    # the tab's own thread
+    def _refresh_loop(self) -> None:
+        while not self._closed.is_set():
+            self._wake.wait(IDLE_PERIOD_S)
+            self._wake.clear()
+            try:
+                self.refresh()
+            except Exception:  # noqa: BLE001 - a drawing problem must not end the refreshes
+                logging.getLogger(__name__).exception("the Agent tab could not refresh")
+
+    def refresh(self) -> None:
+        """Show the controller's status; the image and the markers while a run acts and once when it ends."""
+        status = self.controller.status()
+        self._show("models", self.models, models_text(status))
+        self._show("status", self.status, status_text(status))
+        self._show("chain", self.chain, chain_table(status["chain"]))
+        running = status["running"]
+        if running or self._was_running:
+            self._draw(self._rgb if self._rgb is not None else self.controller.loop.obs["rgb_static"])
+        self._was_running = running
+
+    def _show(self, key: str, handle, content: str) -> None:
+        if self._shown.get(key) != content:  # unchanged text is not sent again
+            handle.content = content
+            self._shown[key] = content
+
+    def _draw(self, rgb: np.ndarray) -> None:
+        shown = self.controller.prediction()
+        self.frame = rgb
+        if shown is None:
+            self.image.image = rgb
+            self.marker.visible = self.target_marker.visible = False
+            return
+        prediction, target = shown
+        self.image.image = overlay(rgb, prediction, target)
+        if self._shown.get("target") is not target:
+            self.marker.position, self.target_marker.position = as_tuple(target.world), as_tuple(target.target)
+            self.marker.visible = self.target_marker.visible = True
+            self._shown["target"] = target
