@@ -69,7 +69,8 @@ def test_the_expert_does_a_task_and_the_oracle_says_so(app):
     assert status["verdict"]["success"] and status["verdict"]["text"].startswith("success: the oracle saw turn_on_red_light")
     assert 0 < status["steps"] < status["budget"] and status["approach_steps"] == 0
     assert app.teleop.loop.source_name == "teleop"
-    assert "✅" in status_text(status) and "judged by the oracle as `turn_on_red_light`" in status_text(status)
+    text = status_text(status)
+    assert "</span> **success: the oracle saw" in text and "judged by the oracle as `turn_on_red_light`" in text
 
 
 def test_hulc2_approaches_then_hands_over_to_the_policy_and_records_the_run(app):
@@ -125,7 +126,7 @@ def test_a_chain_runs_its_subtasks_in_turn_and_stop_gives_teleop_the_arm(app):
     assert [r["instruction"] for r in rows] == [get_task(t).eval[0] for t in tasks], "the held-out wordings"
     assert status["completed"] == 2 and status["verdict"]["reason"] == "stopped" and not agent.stop()
     table = chain_table(rows)
-    assert table.count("✅ success") == 2 and "⏹ stopped" in table and len(table.splitlines()) == 7
+    assert table.count("</span> success") == 2 and "</span> stopped" in table and len(table.splitlines()) == 7
 
     # teleop has the arm again
     tcp = app.teleop.tcp_pose()[0]

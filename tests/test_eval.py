@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 
 from hulc2_app.evaluate.benchmark import BenchmarkSpec, run_benchmark
-from hulc2_app.evaluate.failures import AFFORDANCE_MISS, Yardstick, diagnose, scripted_handover
+from hulc2_app.evaluate.failures import AFFORDANCE_MISS, diagnose, expert_interaction
 from hulc2_app.evaluate.paraphrases import EvaluationError
 from hulc2_app.evaluate.report import markdown, write_report
 from hulc2_app.record.reader import Recording
+from hulc2_app.sim import layout
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
+from hulc2_app.tasks.expert import run_task
 from hulc2_app.tasks.start_states import sample_start
 
 MODELS = Path(__file__).parents[1] / "models"
@@ -51,6 +53,7 @@ def test_hulc2_runs_a_chain_end_to_end_recorded_and_says_why_it_failed(tmp_path)
     assert chain["completed"] == 0 and not run["success"] and run["steps"] == 2 and run["approach_steps"] > 0
     assert run["cause"] in ("affordance", "budget", "unreachable") and run["why"]
     assert run["prediction"]["style"] is not None and summary["failures"] == {run["cause"]: 1}
+    assert run["affordance_miss"]["px"] >= 0 and run["affordance_miss"]["kind"] in ("grasp", "press", "release")
     assert run["instruction"] == get_task(chain["tasks"][0]).eval[0]  # the held-out wording
     with Recording(chain["recording"]) as recording:
         assert len(recording) == run["approach_steps"] + run["steps"]
@@ -73,19 +76,21 @@ def test_a_paraphrase_file_is_used_as_given(physics_env):
 def test_failures_are_told_apart_affordance_first_then_the_approach_then_the_budget(physics_env):
     task = get_task("open_drawer")
     physics_env.reset(scene=sample_start(task, np.random.default_rng(0)))
-    offset = np.array([0.0, 0.0, 0.05])
-    stick = scripted_handover(physics_env, task, offset)
-    assert stick is not None and stick.point[2] > 0 and 0 <= stick.pixel[0] < 200
-    assert scripted_handover(physics_env, get_task("place_in_slider"), offset) is None  # nothing is held
-    far = {"target": (stick.point + [AFFORDANCE_MISS + 0.02, 0, 0]).tolist(), "pixel": (stick.pixel + 30).tolist()}
-    near = {"target": stick.point.tolist(), "pixel": stick.pixel.tolist()}
+    before = physics_env.get_state()
+    stick = expert_interaction(physics_env, task)
+    assert np.array_equal(physics_env.get_state(), before), "the expert's trial run left the scene as it was"
+    handle = layout.DRAWER_HANDLE - [physics_env.drawer(), 0, 0]
+    assert stick.kind == "press" and np.linalg.norm(stick.point - handle) < 0.03 and 0 <= stick.pixel[0] < 200
+    assert expert_interaction(physics_env, get_task("place_in_slider")) is None  # nothing is held
+    far = {"world": (stick.point + [AFFORDANCE_MISS + 0.03, 0, 0]).tolist(), "pixel": (stick.pixel + 30).tolist()}
+    near = {"world": stick.point.tolist(), "pixel": stick.pixel.tolist()}
     cause, why = diagnose("budget", None, 180, {"prediction": far, "approach_left_m": 0.0}, stick)
-    assert cause == "affordance" and "missed by 42 px (7 cm" in why
+    assert cause == "affordance" and why == "the affordance missed by 42 px (7 cm from the expert's press point)"
     assert diagnose("budget", None, 180, {"prediction": near, "approach_left_m": 0.08}, stick)[0] == "unreachable"
     assert diagnose("budget", None, 180, {"prediction": near, "approach_left_m": 0.005}, stick) == (
         "budget", "it ran out of its 180 steps before the oracle saw the task done")
     assert diagnose("error", "NaN action", 180, {}, None) == ("error", "the agent failed: NaN action")
-    assert diagnose("gave_up", "done", 180, {"prediction": far}, Yardstick(stick.point, stick.pixel))[0] == "affordance"
+    assert diagnose("gave_up", "done", 180, {"prediction": far}, stick)[0] == "affordance"
 
 
 def test_the_report_puts_agents_side_by_side(tmp_path):
@@ -144,3 +149,17 @@ def test_the_eval_and_report_commands(tmp_path):
         refused = _cli(*args)
         assert refused.returncode != 0 and message in refused.stderr, (args, refused.stderr)
         assert "Traceback" not in refused.stderr
+
+
+def test_the_yardstick_finds_a_press_by_a_hand_that_stayed_closed_since_the_last_one(physics_env):
+    """After pushing the slider the closed fingers still touch its knob: the drawer's handle, touched next
+    without the hand opening in between, is a new press (it was no interaction at all before)."""
+    chain = sample_chains(1, 1000)[0]
+    assert chain.tasks[1:3] == ["move_slider_left", "open_drawer"]
+    physics_env.reset(scene=chain.scene)
+    for name in chain.tasks[:2]:
+        assert run_task(physics_env, get_task(name)).success
+    assert physics_env.observe()["robot_obs"][-1] < 0  # still closed
+    stick = expert_interaction(physics_env, get_task("open_drawer"))
+    handle = layout.DRAWER_HANDLE - [physics_env.drawer(), 0, 0]
+    assert stick.kind == "press" and np.linalg.norm(stick.point - handle) < 0.03

@@ -30,7 +30,7 @@ from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.sim.contacts import fingers_in_contact
-from hulc2_app.sim.env import PlayTableEnv
+from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Frame
 from hulc2_app.sim.rotations import euler_to_mat, yaw_of
 
@@ -39,6 +39,8 @@ CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the cl
 # frames before an interaction at which the hand's place is kept: a third of a second at 15 Hz, where play's
 # hand is about to make its last move in (5-6 cm above a block or a button, 2-7 cm beside a handle or a block)
 APPROACH_FRAMES = 5
+HOLDING_WIDTH = 0.01  # m between the fingers: a closed hand this open holds something (a block: 3.6 cm)
+_GRIPPER_WIDTH = ROBOT_OBS_NAMES.index("gripper_width")
 
 
 @dataclass(frozen=True)
@@ -124,8 +126,11 @@ def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Intera
     """Grasps, presses and releases in a recording's frames (no images needed), in order."""
     last_open = 0
     grasped: int | None = None  # the frame of the grasp the hand still holds
-    waiting_for_touch = False  # closed on nothing: the first touch later is a press or a push
-    previous = 1.0
+    touching = True  # a closed hand that holds nothing: whether it touched something at the frame before
+    free_since = 0  # the frame it last let go of what it touched
+    previous = float(frames[0]["rel"][6]) if frames else 1.0  # frames that start closed start no grasp
+    if previous <= 0 and _holds(frames[0], env):
+        grasped = 0  # a block held from before the first frame: its release is still one
     for k, frame in enumerate(frames):
         gripper = float(frame["rel"][6])
         if gripper > 0:
@@ -134,18 +139,22 @@ def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Intera
                 if grasped is not None and _holds(frame, env):  # closed -> open on a held block: a release
                     yield _interaction(frames, k, "release", grasped)
             grasped = None
-            waiting_for_touch = False
         elif previous > 0:  # open -> closed: a grasp if the fingers meet something while closing
             if _touches_while_closing(frames, k, env):
                 grasped = k
                 yield _interaction(frames, k, "grasp", last_open)
             else:
-                waiting_for_touch = True
-        elif waiting_for_touch:
+                touching = False
+        elif grasped is None:
+            # a closed hand stays closed from one press or push to the next: each new touch is one ("mask
+            # on close"), the touch that goes on is the same one
             env.set_state(frame["state"])
-            if fingers_in_contact(env):
-                yield _interaction(frames, k, "press", last_open)
-                waiting_for_touch = False
+            now = fingers_in_contact(env)
+            if now and not touching:
+                yield _interaction(frames, k, "press", max(last_open, free_since))
+            elif touching and not now:
+                free_since = k
+            touching = now
         previous = gripper
 
 
@@ -157,6 +166,9 @@ def _interaction(frames: list[Frame], k: int, kind: str, since: int) -> Interact
 
 
 def _holds(frame: Frame, env: PlayTableEnv) -> bool:
+    """Whether the hand holds something: fingers apart on it (closed on nothing they meet), and touching it."""
+    if frame["robot_obs"][_GRIPPER_WIDTH] < HOLDING_WIDTH:
+        return False
     env.set_state(frame["state"])
     return fingers_in_contact(env)
 

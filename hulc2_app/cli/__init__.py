@@ -15,7 +15,7 @@ from collections.abc import Sequence
 # any command module imports MuJoCo.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from hulc2_app.cli import affordance, data, evaluate, policy, serve, sim  # noqa: E402
+from hulc2_app.cli import affordance, data, evaluate, human, policy, serve, sim  # noqa: E402
 from hulc2_app.cli.common import Handler  # noqa: E402
 from hulc2_app.errors import Hulc2Error  # noqa: E402
 
@@ -48,11 +48,9 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     return parser, handlers
 
 
-def _print_human(result: dict) -> None:
-    for key, value in result.items():
-        if isinstance(value, (list, dict)) and len(json.dumps(value)) > 200:
-            value = f"<{len(value)} entries; use --json>"
-        print(f"{key}: {value}")
+def _print_human(result: dict, command: str) -> None:
+    """The result as lines and tables (human.py); `command` picks a command's own view ("cache prune")."""
+    print(human.render(result, command))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -80,5 +78,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=2, default=float))
     else:
-        _print_human(result)
+        _print_human(result, " ".join(filter(None, (command, getattr(args, "action", None)))))
     return 0

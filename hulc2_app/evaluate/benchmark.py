@@ -26,7 +26,7 @@ from hulc2_app.agent.protocol import AgentFactory
 from hulc2_app.agent.recording import AgentRecording
 from hulc2_app.agent.rollout import RolloutResult, rollout
 from hulc2_app.config import SimConfig
-from hulc2_app.evaluate.failures import diagnose, scripted_handover
+from hulc2_app.evaluate.failures import affordance_miss, diagnose, expert_interaction
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.policy.config import MAX_STEPS
 from hulc2_app.record.recorder import new_recording_name
@@ -87,7 +87,7 @@ class _Runner:
             def attempt(task: Task) -> RolloutResult:
                 texts = self.spec.paraphrases.get(task.name) or task.eval[:1]
                 instruction = texts[int(rng.integers(len(texts)))]
-                yardstick = scripted_handover(self.env, task, np.asarray(self.spec.config.offset))
+                yardstick = expert_interaction(self.env, task) if self.spec.kind in ("hulc2", "approach") else None
                 result = rollout(self.env, agent, task, instruction, self.spec.max_steps,
                                  on_step=recording.step if recording else None, approach_images=recording is not None,
                                  on_start=(lambda obs: recording.begin(agent, instruction, task, obs)) if recording else None)
@@ -111,9 +111,11 @@ class _Runner:
 
 
 def _record(result: RolloutResult, info: dict, yardstick, max_steps: int) -> dict:
+    miss = affordance_miss(info.get("prediction"), yardstick)
     record = {"task": result.task, "instruction": result.instruction, "success": result.success,
               "steps": result.steps, "approach_steps": result.approach_steps, "reason": result.reason,
-              "prediction": info.get("prediction")}
+              "prediction": info.get("prediction"),
+              "affordance_miss": None if miss is None else {"px": miss[0], "m": miss[1], "kind": yardstick.kind}}
     if not result.success:
         record["cause"], record["why"] = diagnose(result.reason, result.error, max_steps, info, yardstick)
     return record

@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from hulc2_app.agent.rollout import StepHook
+from hulc2_app.agent.rollout import RolloutResult, StepHook
 from hulc2_app.config import PlayConfig
 from hulc2_app.sim import layout
 from hulc2_app.sim.controller import HOME_ARM_Q
@@ -40,6 +40,7 @@ class PlayEvent:
     start_step: int
     end_step: int
     success: bool
+    why: str | None = None  # what stopped a failed attempt, in words
 
 
 @dataclass
@@ -66,6 +67,7 @@ class PlayReport:
             "tasks_attempted": self.attempted,
             "tasks_succeeded": self.succeeded,
             "blocks_lost": self.blocks_lost,
+            "failed": [e.__dict__ for e in self.events if not e.success],
             "events": [e.__dict__ for e in self.events],
         }
 
@@ -107,10 +109,11 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
         start = report.steps
         # Play is data, not evaluation: the skill goes on past success (release, rise) so the next
         # task starts from rest, as a teleoperator would; the event still says whether it was done.
-        run = run_task(env, task, config.waypoint_noise, rng,
-                       max_steps=min(config.max_task_steps, steps - report.steps), on_step=count, finish=True)
+        budget = min(config.max_task_steps, steps - report.steps)
+        run = run_task(env, task, config.waypoint_noise, rng, max_steps=budget, on_step=count, finish=True)
         counts[task.name] += 1
-        event = PlayEvent(task.name, start, report.steps, bool(run.success))
+        event = PlayEvent(task.name, start, report.steps, bool(run.success),
+                          None if run.success else failure_text(run, budget < config.max_task_steps))
         report.events.append(event)
         if on_event is not None:
             on_event(event)
@@ -118,6 +121,15 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
     final = symbolic(snapshot(env))
     report.blocks_lost = [b for b in layout.BLOCKS if final.location[b] == "lost"]
     return report
+
+
+def failure_text(run: RolloutResult, cut_short: bool) -> str:
+    """Why an attempt failed, for people; cut_short: play's end came before the task's own step budget."""
+    if run.reason == "budget":
+        return (f"play ended {run.steps} steps into it" if cut_short
+                else f"not done within its budget of {run.steps} steps")
+    what = str(run.reason).replace("_", " ")  # "gave up", "error"
+    return f"{what}: {run.error}" if run.error else what
 
 
 SET_DOWN = "set_down"  # the move of play that is no catalog task: the held block put down on the table

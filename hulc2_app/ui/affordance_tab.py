@@ -17,9 +17,30 @@ from hulc2_app.ui.controller import AffordanceView, AppController
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
 from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.wording import figure, plus_minus
 
 SOURCES = ("Live camera", "Recorded frame (Recordings tab)")
 FOLLOW_PERIOD_S = 0.5
+
+
+def result_text(view: AffordanceView) -> str:
+    """The prediction in words: instruction, frame and model, pixel and peak, depth with its uncertainty, 3D
+    point, and the label's errors on a labelled recorded frame."""
+    p = view.prediction
+    where = "the live camera" if view.frame is None else f"frame {view.frame}"
+    lines = [f"**{view.text}** on {where} · model `{view.run.name}`",
+             f"- pixel (u, v) = ({p.pixel[0]:.0f}, {p.pixel[1]:.0f}) · peak {100 * float(p.heatmap.max()):.2f}%",
+             f"- depth {plus_minus(100 * p.depth, 100 * p.sigma, 'cm')}",
+             f"- point ({p.world[0]:.3f}, {p.world[1]:.3f}, {p.world[2]:.3f}) m"]
+    if view.label is not None:
+        lines.append(f"- label (yellow) ({view.label.static_uv[0]:.0f}, {view.label.static_uv[1]:.0f}), "
+                     f"depth {100 * view.label.depth:.1f} cm: off by {view.label_error_px:.1f} px, "
+                     f"{figure(100 * abs(p.depth - view.label.depth))} cm")
+    elif view.frame is not None:
+        lines.append("- no label on this frame (labels are in annotated windows before a grasp or press)")
+    if view.frame is not None:
+        lines.append("- the 3D view shows the live scene, not the recorded one")
+    return "\n".join(lines)
 
 
 class AffordanceTab:
@@ -71,20 +92,7 @@ class AffordanceTab:
         if view.label is not None:
             image = mark(image, view.label.static_uv, radius=5)
         self.image.image = mark(image, p.pixel, radius=6, color=PREDICTION_COLOR)
-        where = "live camera" if view.frame is None else f"frame {view.frame}"
-        lines = [f"**{view.text}** on the {where} · model `{view.run.name}`",
-                 f"- pixel (u, v) = ({p.pixel[0]:.0f}, {p.pixel[1]:.0f}) · peak {100 * float(p.heatmap.max()):.2f}%",
-                 f"- depth {100 * p.depth:.1f} ± {100 * p.sigma:.1f} cm",
-                 f"- point ({p.world[0]:.3f}, {p.world[1]:.3f}, {p.world[2]:.3f}) m"]
-        if view.label is not None:
-            lines.append(f"- label (yellow) ({view.label.static_uv[0]:.0f}, {view.label.static_uv[1]:.0f}), "
-                         f"depth {100 * view.label.depth:.1f} cm: off by {view.label_error_px:.1f} px, "
-                         f"{100 * abs(p.depth - view.label.depth):.1f} cm")
-        elif view.frame is not None:
-            lines.append("- no label on this frame (labels are in annotated windows before a grasp or press)")
-        if view.frame is not None:
-            lines.append("- the 3D view shows the live scene, not the recorded one")
-        self.result.content = "\n".join(lines)
+        self.result.content = result_text(view)
         self.marker.position = as_tuple(p.world)
         self.marker.visible = True
         if view.label is not None:

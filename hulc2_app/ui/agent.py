@@ -37,6 +37,7 @@ from hulc2_app.training.run_folder import WEIGHTS, Run
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.teleop import TeleopController
+from hulc2_app.wording import plural
 
 DEFAULT_KIND = "hulc2"
 KEEP_LOADED = 3  # agents kept loaded (each holds its models in memory): switching kinds back is instant
@@ -181,9 +182,9 @@ class _Run:
 
 def verdict(result: RolloutResult, budget: int) -> str:
     """A subtask's outcome in words."""
-    approach = f" (+ {result.approach_steps} approach steps)" if result.approach_steps else ""
+    approach = f" (+ {plural(result.approach_steps, 'approach step')})" if result.approach_steps else ""
     if result.success:
-        return f"success: the oracle saw {result.task} after {result.steps} steps{approach}"
+        return f"success: the oracle saw {result.task} after {plural(result.steps, 'step')}{approach}"
     return {"budget": f"failed: {result.task} not done within the budget of {budget} steps{approach}",
             "gave_up": f"gave up: {result.error}", "error": f"error: {result.error}",
             "stopped": "stopped: teleop has the arm again"}[result.reason or "error"]

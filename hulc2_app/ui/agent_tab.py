@@ -21,16 +21,18 @@ from hulc2_app.language import clean_instruction
 from hulc2_app.tasks.catalog import CATALOG
 from hulc2_app.ui.agent import AgentController
 from hulc2_app.ui.errors import notify_error
-from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
+from hulc2_app.ui.images import BLUE, GREEN, GREY, ORANGE, PREDICTION_COLOR, RED, dot, heat_overlay, mark
 from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.wording import plural, plus_minus
 
 SUGGEST = "(a catalog wording)"
 AUTO = "auto (from the words)"
 REFRESH_EVERY = 3  # sim steps between refreshes while an agent acts: 5 Hz at 15 Hz
 IDLE_PERIOD_S = 0.5  # the status line's refresh otherwise (loading, a verdict)
 TARGET_COLOR = (255, 255, 255)
-RESULTS = {"success": "✅ success", "budget": "❌ out of steps", "gave_up": "❌ gave up", "error": "⚠️ error",
-           "stopped": "⏹ stopped", "running": "▶ running", "pending": "·"}
+RESULTS = {"success": f"{dot(GREEN)} success", "budget": f"{dot(RED)} out of steps", "gave_up": f"{dot(RED)} gave up",
+           "error": f"{dot(ORANGE)} error", "stopped": f"{dot(GREY)} stopped", "running": f"{dot(BLUE)} running",
+           "pending": "·"}
 
 
 def models_text(status: dict) -> str:
@@ -46,32 +48,32 @@ def status_text(status: dict) -> str:
     """The run's live state: instruction, phase, steps against the budget, prediction, verdict, recording."""
     lines = []
     if status["loading"]:
-        lines.append(f"⏳ {status['loading']}")
+        lines.append(f"{dot(GREY)} {status['loading']}")
     if status["load_error"]:
-        lines.append(f"⚠️ {status['load_error']}")
+        lines.append(f"{dot(ORANGE)} {status['load_error']}")
     if status["instruction"] is None:
         return "\n\n".join(lines or ["Type an instruction and press Run."])
     lines.append(f"**{status['instruction']}** · judged by the oracle as `{status['judged']['task']}`")
     phase = f"phase **{status['phase']}**" if status["phase"] else "phase -"
     steps = f"step {status['steps']} / {status['budget']}"
     if status["approach_steps"]:
-        steps += f" · {status['approach_steps']} approach steps (outside the budget)"
+        steps += f" · {plural(status['approach_steps'], 'approach step')} (outside the budget)"
     lines.append(f"{status['run_kind']} · {phase} · {steps}")
     p = status["prediction"]
     if p is not None:
-        lines.append(f"prediction: pixel ({p['pixel'][0]:.0f}, {p['pixel'][1]:.0f}) · depth {100 * p['depth']:.1f} "
-                     f"± {100 * p['sigma']:.1f} cm · {p['distance_px']:.0f} px from the TCP")
+        lines.append(f"prediction: pixel ({p['pixel'][0]:.0f}, {p['pixel'][1]:.0f}) · depth "
+                     f"{plus_minus(100 * p['depth'], 100 * p['sigma'], 'cm')} · {p['distance_px']:.0f} px from the TCP")
     if status["verdict"] is not None:
-        lines.append(("✅ " if status["verdict"]["success"] else "❌ ") + f"**{status['verdict']['text']}**")
+        lines.append(f"{dot(GREEN if status['verdict']['success'] else RED)} **{status['verdict']['text']}**")
     if status["chain"] and not status["running"]:
         lines.append(f"chain (seed {status['seed']}): {status['completed']} of {len(status['chain'])} in a row")
     recording = status["recording"]
     if recording["frames"] is not None:
-        lines.append(f"🔴 recording · {recording['frames']} frames")
+        lines.append(f"{dot(RED)} recording · {plural(recording['frames'], 'frame')}")
     if recording["saved"]:
         lines.append(f"recording saved: `{recording['saved'].rsplit('/', 1)[-1]}` (Recordings tab)")
     if recording["failure"]:
-        lines.append(f"⚠️ {recording['failure']}")
+        lines.append(f"{dot(ORANGE)} {recording['failure']}")
     return "\n\n".join(lines)
 
 

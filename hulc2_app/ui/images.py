@@ -1,4 +1,4 @@
-"""Drawing on camera images for the tabs: cross-hair markers and heatmap overlays."""
+"""What the tabs draw: cross-hair markers and heatmap overlays on camera images, and status dots in their text."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import numpy as np
 
 LABEL_COLOR = (255, 230, 0)  # yellow: a recorded label
 PREDICTION_COLOR = (0, 255, 255)  # cyan: the model's argmax
+RED, GREEN, ORANGE, GREY, BLUE = "#e03131", "#2f9e44", "#f08c00", "#868e96", "#1c7ed6"  # status dots
 # A dark-to-bright colour ramp (black, purple, red, orange, yellow), sampled by np.interp.
 _RAMP = np.array([[0, 0, 0], [90, 20, 140], [220, 40, 60], [250, 150, 20], [255, 250, 150]], float)
 
@@ -36,3 +37,10 @@ def heat_overlay(image: np.ndarray, heat: np.ndarray, decades: float = 3.0, stre
     color = np.stack([np.interp(level, stops, _RAMP[:, c]) for c in range(3)], axis=-1)
     alpha = strength * level[..., None]
     return (image * (1 - alpha) + color * alpha).astype(np.uint8)
+
+
+def dot(color: str) -> str:
+    """A filled circle drawn by CSS, for markdown: a status mark (recording, success, warning) that shows in
+    any browser, where an emoji needs an emoji font and is drawn as an empty box without one."""
+    return (f'<span class="status-dot" style="display:inline-block;width:0.7em;height:0.7em;border-radius:50%;'
+            f'background:{color}"></span>')

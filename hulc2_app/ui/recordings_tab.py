@@ -6,12 +6,27 @@ import numpy as np
 import viser
 
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.record.reader import Recording
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import mark
 from hulc2_app.ui.recordings import FrameLabel, RecordingRow, RecordingsController
+from hulc2_app.wording import plural
 
 CALVIN_TARGET = 0.01  # windows per frame
 MAX_MARKS = 40
+
+
+def summary_text(recording: Recording, coverage: dict) -> str:
+    """The open recording in one line: its length, its annotations and coverage, and what recovery dropped."""
+    return (
+        f"**{recording.recording_id}** · {plural(len(recording), 'frame')} · "
+        f"{len(recording) / recording.control_hz:.1f} s · {plural(coverage['windows'], 'annotated window')} · "
+        f"{100 * coverage['share_covered']:.0f}% of frames covered"
+        + (" · recovered" if recording.summary.recovered else "")
+        + "".join(f" · frames {a}-{a + n - 1} were unreadable and dropped" for a, n in recording.lost)
+        + (f" · recorded at {rate:.1f} Hz real time" if (rate := recording.summary.real_rate_hz)
+           and rate < 0.95 * recording.control_hz else "")
+    )
 
 
 class RecordingsTab:
@@ -205,14 +220,6 @@ class RecordingsTab:
         if select is not None:
             self.existing.value = next(k for k, v in self._windows.items() if v == select)
         cov = self.controller.coverage()
-        recording = self.controller.opened
-        self.summary.content = (
-            f"**{recording.recording_id}** · {len(recording)} frames · {len(recording) / recording.control_hz:.1f} s · "
-            f"{cov['windows']} annotated windows · {100 * cov['share_covered']:.0f}% of frames covered"
-            + (" · recovered" if recording.summary.recovered else "")
-            + "".join(f" · frames {a}-{a + n - 1} were unreadable and dropped" for a, n in recording.lost)
-            + (f" · recorded at {rate:.1f} Hz real time" if (rate := recording.summary.real_rate_hz)
-               and rate < 0.95 * recording.control_hz else "")
-        )
+        self.summary.content = summary_text(self.controller.opened, cov)
         self.coverage.value = float(min(100.0, 100.0 * cov["windows_per_frame"] / CALVIN_TARGET))
 

@@ -6,10 +6,25 @@ import viser
 
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.ui.errors import UserError, notify_error
+from hulc2_app.ui.images import ORANGE, RED, dot
 from hulc2_app.ui.scene_view import as_tuple
 from hulc2_app.ui.teleop import TeleopController
+from hulc2_app.wording import plural
 
 PREVIEW_EVERY = 3  # steps: 5 Hz previews at 15 Hz
+
+
+def status_line(s: dict) -> str:
+    """The status line from the teleop controller's status: the sim's rate, the recording, a slow machine."""
+    line = f"**sim** {s['sim_hz']:.1f} Hz · step {s['step_ms']:.1f} ms · render {s['render_ms']:.1f} ms"
+    if s["recording"]:
+        line += (f" · {dot(RED)} **REC** {plural(s['frames'], 'frame')} · {s['seconds']:.1f} s · "
+                 f"{s['megabytes']:.2f} MB")
+    else:
+        line += " · not recording"
+    if s["slow"]:
+        line += f"\n\n{dot(ORANGE)} **{s['slow']}**"
+    return line
 
 
 class TeleopTab:
@@ -92,15 +107,4 @@ class TeleopTab:
                 self._show_recording_state()
                 for client in self.server.get_clients().values():
                     notify_error(client, UserError(failure))
-            self.status.content = self._status_text()
-
-    def _status_text(self) -> str:
-        s = self.controller.status()
-        line = f"**sim** {s['sim_hz']:.1f} Hz · step {s['step_ms']:.1f} ms · render {s['render_ms']:.1f} ms"
-        if s["recording"]:
-            line += f" · 🔴 **REC** {s['frames']} frames · {s['seconds']:.1f} s · {s['megabytes']:.2f} MB"
-        else:
-            line += " · not recording"
-        if s["slow"]:
-            line += f"\n\n⚠️ **{s['slow']}**"
-        return line
+            self.status.content = status_line(self.controller.status())

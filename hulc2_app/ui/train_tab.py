@@ -8,7 +8,9 @@ runs. The curves and the status follow the job, whatever kind the dropdown shows
 from __future__ import annotations
 
 import dataclasses
+import html
 import threading
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -19,18 +21,50 @@ from hulc2_app.training.settings import FormItem
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.train_job import KINDS, ModelKind, TrainingJob
+from hulc2_app.wording import plural
 
 FIRST_KIND = "affordance"  # the form a new page starts with: the model the policy's static encoder comes from
 USE = {"affordance": "Use for predictions", "policy": "Use for the agent"}  # what each kind's active run is for
 LOG_LINES = 12
 PLOT_COLOURS = ("#1c7ed6", "#f08c00", "#2f9e44")  # the validation metrics' curves, each on its own axis
 STATES = {"running": "Training", "done": "Finished", "failed": "Failed", "cancelled": "Cancelled"}
+# (top, right, bottom, left) px: viser's default top of 0 draws the top tick label half outside the plot
+PLOT_PADDING = (12, 24, 0, 0)
+LONE_POINT_SPAN = 0.1  # a plot of one point: each axis spans +-10% of the point's value around it
+# the log wraps its lines and scrolls past a few (a code block cuts a line at the panel's edge)
+LOG_STYLE = "white-space:pre-wrap;overflow-wrap:anywhere;max-height:16em;overflow-y:auto;font-size:12px;margin:0"
 
 
 def no_points(series: int) -> tuple[np.ndarray, ...]:
     """Data for a uPlot with nothing to show yet: one NaN point, which draws nothing. (viser 1.1 never
     draws a plot that was created with zero-length arrays, even after its data is set.)"""
     return (np.zeros(1), *(np.full(1, np.nan) for _ in range(series)))
+
+
+def plot_scales(x: Sequence[float], ys: Mapping[str, Sequence[float]]) -> dict:
+    """uPlot scales for curves against x with one y scale per key: automatic, except for a single point, where
+    uPlot's automatic range says little (from 0 to about twice the value; 0 to 100 for a value of 0); there
+    each axis is centred on the point (at least +-1 on the x axis)."""
+    if len(x) != 1:
+        return {"x": {"time": False, "auto": True}, **{key: {"auto": True} for key in ys}}
+    return {"x": {"time": False, "auto": False, "range": _around(x[0], 1.0)},
+            **{key: {"auto": False, "range": _around(values[0], 1e-3)} for key, values in ys.items()}}
+
+
+def _around(value: float, least: float) -> tuple[float, float]:
+    pad = max(abs(float(value)) * LONE_POINT_SPAN, least)
+    return float(value) - pad, float(value) + pad
+
+
+def _set_scales(plot: Any, scales: dict) -> None:
+    """New scales rebuild the plot in the browser (viser sends a dict whether or not it changed): only on a change."""
+    if plot.scales != scales:
+        plot.scales = scales
+
+
+def log_html(lines: Sequence[str]) -> str:
+    """The job's log lines as wrapped, scrolling preformatted text (escaped: the lines are the child's output)."""
+    return f'<pre style="{LOG_STYLE}">{html.escape(chr(10).join(lines))}</pre>' if lines else ""
 
 
 def add_form_field(server: viser.ViserServer, item: FormItem) -> Any:
@@ -69,12 +103,12 @@ class TrainTab:
         self.status = server.gui.add_markdown("No training running.")
         self.loss_plot = server.gui.add_uplot(
             no_points(1), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
-            title="Training loss", scales={"x": {"time": False, "auto": True}, "y": {"auto": True}}, aspect=2.0)
+            title="Training loss", scales=plot_scales((), {"y": ()}), aspect=2.0, padding=PLOT_PADDING)
         self.curves = server.gui.add_folder(None)  # holds the metric plot in place when another kind's replaces it
         self.metric_plot: Any = None
         self.plotted: ModelKind | None = None  # the kind whose metrics the plot has series for
         self._plot_for(self.kind)
-        self.log = server.gui.add_markdown("")
+        self.log = server.gui.add_html("")
         with server.gui.add_folder("Runs"):
             self.runs = server.gui.add_dropdown("Run", options=("(none)",))
             self.use = server.gui.add_button(USE[self.kind.name])
@@ -124,10 +158,9 @@ class TrainTab:
                     ({"label": kind.axis}, *({"label": f"{m.label} ({m.unit})", "scale": m.unit, "width": 2,
                                               "stroke": PLOT_COLOURS[i % len(PLOT_COLOURS)]}
                                              for i, m in enumerate(metrics))),
-                    title="Validation (held-out paraphrases)",
-                    scales={"x": {"time": False, "auto": True}, **{m.unit: {"auto": True} for m in metrics}},
+                    title="Validation (held-out paraphrases)", scales=plot_scales((), {m.unit: () for m in metrics}),
                     axes=({}, *({"scale": m.unit, "label": m.unit, **({"side": 1} if i else {})}
-                                for i, m in enumerate(metrics))), aspect=2.0)
+                                for i, m in enumerate(metrics))), aspect=2.0, padding=PLOT_PADDING)
             self.plotted = kind
 
     def refresh_runs(self) -> None:
@@ -157,7 +190,7 @@ class TrainTab:
             lines.append(f"| {r.name} | {figures} | {len(r.history)} | {mark} |")
         self.table.content = "\n".join(lines) if runs else f"No {kind.name} runs yet in `models/`."
         windows = len(self.models.store.windows())
-        self.data.content = (f"Data: `{self.models.recordings_dir}` · {windows} annotated windows · "
+        self.data.content = (f"Data: `{self.models.recordings_dir}` · {plural(windows, 'annotated window')} · "
                              f"runs go to `{self.models.models_dir}/`")
 
     def _start(self, client) -> None:
@@ -173,6 +206,8 @@ class TrainTab:
         with self._lock:  # the previous run's curves go
             self._plot_for(kind)
             self.loss_plot.data, self.metric_plot.data = no_points(1), no_points(len(kind.metrics))
+            _set_scales(self.loss_plot, plot_scales((), {"y": ()}))
+            _set_scales(self.metric_plot, plot_scales((), {m.unit: () for m in kind.metrics}))
         self._on_job(job)
 
     def _cancel(self, client) -> None:
@@ -209,13 +244,15 @@ class TrainTab:
         if job.losses:
             steps, losses = zip(*job.losses, strict=True)
             self.loss_plot.data = (np.array(steps, float), np.array(losses, float))
+            _set_scales(self.loss_plot, plot_scales(steps, {"y": losses}))
         with self._lock:
             self._plot_for(kind)
             if job.evals:
-                self.metric_plot.data = (np.array([e[kind.axis] for e in job.evals], float),
-                                         *(np.array([e[m.key] * m.scale for e in job.evals], float)
-                                           for m in kind.metrics))
-        self.log.content = "```\n" + "\n".join(list(job.log)[-LOG_LINES:]) + "\n```" if job.log else ""
+                x = [e[kind.axis] for e in job.evals]
+                ys = {m.unit: [e[m.key] * m.scale for e in job.evals] for m in kind.metrics}
+                self.metric_plot.data = (np.array(x, float), *(np.array(v, float) for v in ys.values()))
+                _set_scales(self.metric_plot, plot_scales(x, ys))
+        self.log.content = log_html(list(job.log)[-LOG_LINES:])
         if not job.running:
             self.start.disabled, self.cancel.disabled = False, True
             self.refresh_runs()
