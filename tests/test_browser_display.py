@@ -78,7 +78,9 @@ def test_the_log_wraps_and_a_single_point_gets_a_range_around_it():
     assert one["px"]["range"][0] < 5.0 < one["px"]["range"][1] and one["px"]["range"][1] - one["px"]["range"][0] < 5
     assert one["cm"]["range"][0] < 0.0 < one["cm"]["range"][1]
     many = plot_scales([1.0, 2.0], {"px": [5.0, 4.0]})
-    assert "range" not in many["x"] and "range" not in many["px"]
+    assert many["x"]["range"][0] < 1.0 and 2.0 < many["x"]["range"][1]
+    assert many["px"]["range"][0] < 4.0 and 5.0 < many["px"]["range"][1]
+    assert plot_scales([], {"px": []})["px"] == {"auto": True}
 
 
 # ---------------------------------------------------------------- the page

@@ -30,7 +30,7 @@ PLOT_COLOURS = ("#1c7ed6", "#f08c00", "#2f9e44")  # the validation metrics' curv
 STATES = {"running": "Training", "done": "Finished", "failed": "Failed", "cancelled": "Cancelled"}
 # (top, right, bottom, left) px: viser's default top of 0 draws the top tick label half outside the plot
 PLOT_PADDING = (12, 24, 0, 0)
-LONE_POINT_SPAN = 0.1  # a plot of one point: each axis spans +-10% of the point's value around it
+LONE_POINT_SPAN = 0.1  # a validation plot's axes reach 10% of their span (or of the value, for one point) past it
 # the log wraps its lines and scrolls past a few (a code block cuts a line at the panel's edge)
 LOG_STYLE = "white-space:pre-wrap;overflow-wrap:anywhere;max-height:16em;overflow-y:auto;font-size:12px;margin:0"
 
@@ -42,18 +42,19 @@ def no_points(series: int) -> tuple[np.ndarray, ...]:
 
 
 def plot_scales(x: Sequence[float], ys: Mapping[str, Sequence[float]]) -> dict:
-    """uPlot scales for curves against x with one y scale per key: automatic, except for a single point, where
-    uPlot's automatic range says little (from 0 to about twice the value; 0 to 100 for a value of 0); there
-    each axis is centred on the point (at least +-1 on the x axis)."""
-    if len(x) != 1:
+    """uPlot scales for curves against x with one y scale per key, each axis spanning its values with a margin
+    (at least +-1 on the x axis): uPlot's automatic range says little for one point (from 0 to about twice the
+    value; 0 to 100 for a value of 0), and a plot once given a range keeps it when told to go automatic."""
+    if not len(x):
         return {"x": {"time": False, "auto": True}, **{key: {"auto": True} for key in ys}}
-    return {"x": {"time": False, "auto": False, "range": _around(x[0], 1.0)},
-            **{key: {"auto": False, "range": _around(values[0], 1e-3)} for key, values in ys.items()}}
+    return {"x": {"time": False, "auto": False, "range": _around(x, 1.0)},
+            **{key: {"auto": False, "range": _around(values, 1e-3)} for key, values in ys.items()}}
 
 
-def _around(value: float, least: float) -> tuple[float, float]:
-    pad = max(abs(float(value)) * LONE_POINT_SPAN, least)
-    return float(value) - pad, float(value) + pad
+def _around(values: Sequence[float], least: float) -> tuple[float, float]:
+    low, high = float(min(values)), float(max(values))
+    pad = max((high - low) * LONE_POINT_SPAN, abs(high) * LONE_POINT_SPAN, least)
+    return low - pad, high + pad
 
 
 def _set_scales(plot: Any, scales: dict) -> None:
@@ -103,7 +104,8 @@ class TrainTab:
         self.status = server.gui.add_markdown("No training running.")
         self.loss_plot = server.gui.add_uplot(
             no_points(1), ({"label": "step"}, {"label": "training loss", "stroke": "#d6336c", "width": 2}),
-            title="Training loss", scales=plot_scales((), {"y": ()}), aspect=2.0, padding=PLOT_PADDING)
+            title="Training loss", scales={"x": {"time": False, "auto": True}, "y": {"auto": True}}, aspect=2.0,
+            padding=PLOT_PADDING)
         self.curves = server.gui.add_folder(None)  # holds the metric plot in place when another kind's replaces it
         self.metric_plot: Any = None
         self.plotted: ModelKind | None = None  # the kind whose metrics the plot has series for
@@ -206,7 +208,6 @@ class TrainTab:
         with self._lock:  # the previous run's curves go
             self._plot_for(kind)
             self.loss_plot.data, self.metric_plot.data = no_points(1), no_points(len(kind.metrics))
-            _set_scales(self.loss_plot, plot_scales((), {"y": ()}))
             _set_scales(self.metric_plot, plot_scales((), {m.unit: () for m in kind.metrics}))
         self._on_job(job)
 
@@ -243,15 +244,14 @@ class TrainTab:
         self.status.content = line
         if job.losses:
             steps, losses = zip(*job.losses, strict=True)
-            self.loss_plot.data = (np.array(steps, float), np.array(losses, float))
-            _set_scales(self.loss_plot, plot_scales(steps, {"y": losses}))
+            self.loss_plot.data = (np.array(steps, float), np.array(losses, float))  # automatic scales: many points
         with self._lock:
             self._plot_for(kind)
             if job.evals:
                 x = [e[kind.axis] for e in job.evals]
                 ys = {m.unit: [e[m.key] * m.scale for e in job.evals] for m in kind.metrics}
-                self.metric_plot.data = (np.array(x, float), *(np.array(v, float) for v in ys.values()))
                 _set_scales(self.metric_plot, plot_scales(x, ys))
+                self.metric_plot.data = (np.array(x, float), *(np.array(v, float) for v in ys.values()))
         self.log.content = log_html(list(job.log)[-LOG_LINES:])
         if not job.running:
             self.start.disabled, self.cancel.disabled = False, True
