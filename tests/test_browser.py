@@ -221,26 +221,30 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     page.get_by_text("epoch 2:").first.wait_for(timeout=10000)
     _shot(page, "train", tmp_path)
 
+    # The new run validates worse than the demo checkpoint: it does not take over until chosen.
+    assert app.controller.models.active_run().name == "demo-affordance"
     page.get_by_role("tab", name="Affordance").click()
     page.get_by_role("button", name="Predict").click()
     page.get_by_text("on the live camera").wait_for(timeout=60000)
+    wait_for(lambda: app.affordance.view is not None and app.affordance.view.run.name == "demo-affordance",
+             what="a prediction by the demo")
+    page.locator("code:visible", has_text="demo-affordance").first.wait_for(timeout=30000)
+    _shot(page, "affordance", tmp_path)
+
+    # Choose the new run in the Train tab; the Affordance tab then predicts with it.
+    page.get_by_role("tab", name="Train").click()
+    page.get_by_role("combobox", name="Run").click()
+    page.get_by_role("option").filter(has_text="tiny").click()
+    page.get_by_role("button", name="Use for predictions").click()
+    wait_for(lambda: app.controller.models.active_run().name == "tiny", what="the new run to become active")
+    page.get_by_role("tab", name="Affordance").click()
+    page.get_by_role("button", name="Predict").click()
+    wait_for(lambda: app.affordance.view.run.name == "tiny", what="a prediction by the new run")
     view = app.affordance.view
-    assert view is not None and view.run.name == "tiny" and view.prediction.heatmap.shape == (200, 200)
+    assert view.prediction.heatmap.shape == (200, 200)
     page.get_by_text("±").first.wait_for(timeout=10000)
     shot = _pixels(page.locator("img:visible").last.screenshot())
     assert shot.std() > 10, "the heatmap image is blank"
-
-    # Choose the demo checkpoint in the Train tab; the Affordance tab then predicts with it.
-    page.get_by_role("tab", name="Train").click()
-    page.get_by_role("combobox", name="Run").click()
-    page.get_by_role("option").filter(has_text="demo-affordance").click()
-    page.get_by_role("button", name="Use for predictions").click()
-    wait_for(lambda: app.controller.models.active_run().name == "demo-affordance", what="the demo to become active")
-    page.get_by_role("tab", name="Affordance").click()
-    page.get_by_role("button", name="Predict").click()
-    wait_for(lambda: app.affordance.view.run.name == "demo-affordance", what="a prediction by the demo")
-    page.locator("code:visible", has_text="demo-affordance").first.wait_for(timeout=30000)
-    _shot(page, "affordance", tmp_path)
     page.close()
 
 

@@ -107,6 +107,18 @@ def test_an_unusable_policy_is_listed_as_such_and_cannot_be_chosen(tmp_path, pol
     assert json.loads((models / "active.json").read_text()) == {"policy": "good"}, "a refused choice changes nothing"
 
 
+def test_a_new_run_does_not_take_over_from_a_better_one_unless_chosen(tmp_path, policy_run):
+    models = _models(tmp_path, policy_run, "older", "newer")
+    best = json.loads((models / "older" / "metrics.json").read_text())
+    (models / "newer" / "metrics.json").write_text(json.dumps({**best, "val_nll": best["val_nll"] + 5.0}))
+    assert active_policy(models).name == "older", "the newer run validates worse: the better one stays"
+    set_active_policy(models, "newer")
+    assert active_policy(models).name == "newer", "the user's choice"
+    (models / "newer" / "metrics.json").unlink()  # never evaluated: behind every evaluated run
+    (models / "active.json").unlink()
+    assert active_policy(models).name == "older"
+
+
 def test_the_active_policy_falls_back_to_the_newest_usable_one(tmp_path, policy_run):
     models = _models(tmp_path, policy_run, "oldest", "middle", "newest")
     _edit_config(models / "newest", format_version=99)  # newest, but unusable: skipped

@@ -4,7 +4,8 @@ A run folder (models/<run>/, written by training/run_folder.py) holds config.jso
 and training settings), model.pt (float16 weights: half the size, no measurable change in the
 predictions), metrics.jsonl (one line per evaluation) and metrics.json (the kept evaluation).
 models/active.json names the run the app predicts with (its "affordance" key; the policy's runs share the folder
-and the file, training/run_folder.py RunKind); without it the newest usable run is active. A
+and the file, training/run_folder.py RunKind); without a choice the usable run with the best kept
+evaluation is active, so a new run never replaces a better one unless the user chooses it. A
 run is usable when its model.pt is a plain tensor file (never unpickled freely: a file with code in it is
 refused, its code never run) whose weights fit the model config.json describes.
 """
@@ -128,5 +129,5 @@ def summary(best: dict) -> str:
 
 
 # runs from before config.json had a kind are affordance runs
-RUNS = RunKind(KIND, check_run, CheckpointError, summary, untagged=True)
+RUNS = RunKind(KIND, check_run, CheckpointError, summary, score="score", untagged=True)
 read_run, list_runs, active_run, set_active = RUNS.read, RUNS.runs, RUNS.active, RUNS.set_active

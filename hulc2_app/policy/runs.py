@@ -34,7 +34,7 @@ def summary(best: dict) -> str:
     return f"{best['val_nll']:.1f} nats  {100 * best['val_gripper_accuracy']:.0f}% gripper"
 
 
-RUNS = RunKind(KIND, check_policy, CheckpointError, summary)
+RUNS = RunKind(KIND, check_policy, CheckpointError, summary, score="val_nll")
 
 
 def list_policies(models_dir: str | Path) -> list[Run]:
@@ -43,7 +43,8 @@ def list_policies(models_dir: str | Path) -> list[Run]:
 
 
 def active_policy(models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
-    """The policy the agent acts with: the chosen one if usable, else the newest usable one, else None;
+    """The policy the agent acts with: the chosen one if usable, else the usable one with the lowest validation
+    NLL, else None;
     `runs` is list_policies(models_dir) when the caller has it already."""
     return RUNS.active(models_dir, runs)
 

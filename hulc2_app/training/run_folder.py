@@ -14,6 +14,7 @@ kind's key in models/active.json, next to the other kinds' choices.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -153,13 +154,15 @@ class Run:
 class RunKind:
     """How the runs of one model kind are found in a models folder, checked and chosen. name: config.json's
     "kind" and the key in active.json; check(folder) raises `error` (a Hulc2Error) for a run that cannot be
-    used; figures(best) says a kept evaluation in words; untagged: a config.json without a kind is this kind's
-    (runs written before there were kinds)."""
+    used; figures(best) says a kept evaluation in words; score: the kept evaluation's figure to rank runs by
+    (lower is better); untagged: a config.json without a kind is this kind's (runs written before there
+    were kinds)."""
 
     name: str
     check: Callable[[Path], object]
     error: type[Exception]
     figures: Callable[[dict], str]
+    score: str
     untagged: bool = False
 
     def read(self, folder: str | Path) -> Run:
@@ -191,12 +194,21 @@ class RunKind:
         return sorted(runs, key=lambda r: r.modified, reverse=True)
 
     def active(self, models_dir: str | Path, runs: list[Run] | None = None) -> Run | None:
-        """The run active.json names for this kind if it is usable, else the newest usable run, else None;
-        `runs` is runs(models_dir) when the caller has it already."""
+        """The run active.json names for this kind if it is usable; else the usable run with the best kept
+        evaluation (a new run never takes over from a better one unless the user chooses it), the newest
+        first among equals and before runs never evaluated; else None. `runs` is runs(models_dir) when the
+        caller has it already."""
         models_dir = Path(models_dir)
         chosen = (read_json(models_dir / ACTIVE_FILE) or {}).get(self.name)
         usable = [r for r in (self.runs(models_dir) if runs is None else runs) if r.usable]
-        return next((r for r in usable if r.name == chosen), usable[0] if usable else None)
+        named = next((r for r in usable if r.name == chosen), None)
+        if named is not None or not usable:
+            return named
+        return min(usable, key=self._rank)  # min is stable: the newest of equals (runs are newest first)
+
+    def _rank(self, run: Run) -> tuple[int, float]:
+        value = (run.best or {}).get(self.score)
+        return (0, float(value)) if isinstance(value, (int, float)) and math.isfinite(value) else (1, 0.0)
 
     def set_active(self, models_dir: str | Path, name: str) -> Run:
         """Make a run the one the app uses for this kind, keeping the other kinds' choices; `error` for a run
