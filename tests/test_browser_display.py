@@ -70,6 +70,23 @@ def test_a_small_sigma_keeps_its_digit_and_one_of_a_thing_is_singular():
     assert "success" in table and "out of steps" in table and table.count(DOT[1:]) == 2 and not _emoji(table)
 
 
+def test_a_nearly_flat_heatmap_is_flagged_in_the_affordance_and_agent_tabs():
+    """A model that learnt nothing puts its peak on one arbitrary pixel at a fraction of a percent: said, not
+    shown as if it meant something."""
+    flat = Prediction(np.full((200, 200), 1 / 200**2), np.array([10.0, 20.0]), 1.2, 0.01, np.zeros(3))
+    peaked = np.full((200, 200), 0.5 / 200**2)
+    peaked[20, 10] += 0.5
+    sharp = Prediction(peaked, np.array([10.0, 20.0]), 1.2, 0.01, np.zeros(3))
+    assert sharp.flat_warning() is None and "nearly flat (peak 0.003%)" in flat.flat_warning()
+    run = type("Run", (), {"name": "broken"})()
+    text = result_text(AffordanceView(flat, np.zeros((200, 200, 3), np.uint8), run, "open the drawer", None, None))
+    assert "**Warning:** the heatmap is nearly flat" in text and "Train tab" in text
+    assert "Warning" not in result_text(AffordanceView(sharp, np.zeros((200, 200, 3), np.uint8), run, "x", None, None))
+    status = _agent_status(prediction={**_agent_status()["prediction"], "warning": flat.flat_warning()})
+    assert "**Warning:** the heatmap is nearly flat" in status_text(status)
+    assert "Warning" not in status_text(_agent_status())
+
+
 def test_the_log_wraps_and_a_single_point_gets_a_range_around_it():
     html = log_html(["epoch 1: <train loss> " + "x" * 300])
     assert "pre-wrap" in html and "&lt;train loss&gt;" in html and "<train" not in html

@@ -19,6 +19,11 @@ from hulc2_app.training.device import choose_device
 __all__ = ["AffordancePredictor", "CheckpointError", "Prediction"]  # CheckpointError: what building one raises
 
 
+# a heatmap whose highest cell holds less than this share (40x a uniform 200x200 one) points nowhere: a model
+# trained for an epoch on one recording gives 0.01%, the demo checkpoint about 20%
+FLAT_PEAK = 1e-3
+
+
 @dataclass
 class Prediction:
     heatmap: np.ndarray  # (200, 200) probabilities summing to 1 (the logits upsampled, for showing)
@@ -31,6 +36,18 @@ class Prediction:
     def to_dict(self) -> dict:
         return {"pixel": self.pixel.tolist(), "depth": self.depth, "sigma": self.sigma, "world": self.world.tolist(),
                 "style": self.style.to_dict() if self.style else None}
+
+    @property
+    def peak(self) -> float:
+        """The heatmap's highest cell: the share of the model's belief on its argmax."""
+        return float(self.heatmap.max())
+
+    def flat_warning(self) -> str | None:
+        """A sentence for the user when the heatmap is nearly flat (the model points nowhere), else None."""
+        if self.peak >= FLAT_PEAK:
+            return None
+        return (f"the heatmap is nearly flat (peak {100 * self.peak:.3f}%): this model has not learnt where this "
+                "instruction points; choose a better-trained run in the Train tab")
 
 
 class AffordancePredictor:

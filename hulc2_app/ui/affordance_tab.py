@@ -40,6 +40,9 @@ def result_text(view: AffordanceView) -> str:
         lines.append("- no label on this frame (labels are in annotated windows before a grasp or press)")
     if view.frame is not None:
         lines.append("- the 3D view shows the live scene, not the recorded one")
+    warning = p.flat_warning()
+    if warning:
+        lines.append(f"- **Warning:** {warning}")
     return "\n".join(lines)
 
 

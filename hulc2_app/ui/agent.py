@@ -479,7 +479,8 @@ class AgentController:
         status.update(
             run_kind=run.kind, budget=run.budget, instruction=sub.instruction, judged=sub.judged.to_dict(),
             phase=sub.agent.phase if sub.started else ("starting" if acting else None), steps=sub.steps,
-            approach_steps=sub.approach_steps, prediction=prediction[1].to_dict() if prediction else None,
+            approach_steps=sub.approach_steps,
+            prediction={**prediction[1].to_dict(), "warning": prediction[0].flat_warning()} if prediction else None,
             verdict=({"success": sub.result.success, "reason": sub.result.reason, "error": sub.result.error,
                       "text": verdict(sub.result, run.budget)} if sub.result is not None else None),
             seed=run.seed, completed=next((i for i, s in enumerate(run.subtasks) if not (s.result and s.result.success)),

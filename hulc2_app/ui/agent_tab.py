@@ -63,6 +63,8 @@ def status_text(status: dict) -> str:
     if p is not None:
         lines.append(f"prediction: pixel ({p['pixel'][0]:.0f}, {p['pixel'][1]:.0f}) · depth "
                      f"{plus_minus(100 * p['depth'], 100 * p['sigma'], 'cm')} · {p['distance_px']:.0f} px from the TCP")
+        if p.get("warning"):
+            lines.append(f"**Warning:** {p['warning']}")
     if status["verdict"] is not None:
         lines.append(f"{dot(GREEN if status['verdict']['success'] else RED)} **{status['verdict']['text']}**")
     if status["chain"] and not status["running"]:
