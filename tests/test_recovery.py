@@ -113,7 +113,9 @@ def test_a_flipped_chunk_loses_only_its_own_second(finished, tmp_path):
             pass
     result = recover(bad)
     assert result.lost == [(60, 15)] and result.frames == FRAMES - 15
-    assert "frames 60-74" in result.problem and "checksum" in result.problem
+    # flipped compressed bytes fail zstd itself or, when they still decompress, the chunk's checksum: which one
+    # depends on the recording's bytes (its timestamps differ from run to run)
+    assert "frames 60-74" in result.problem and ("checksum" in result.problem or "unreadable" in result.problem)
     assert Path(result.kept_original).read_bytes() == original
     fixed = inspect(bad, verify=True)
     assert not fixed.damaged and fixed.recovered and fixed.frames == FRAMES - 15 and fixed.lost == [(60, 15)]
