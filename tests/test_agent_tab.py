@@ -15,9 +15,10 @@ from hulc2_app.record.reader import Recording
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
 from hulc2_app.tasks.start_states import sample_start
-from hulc2_app.ui.agent import AgentController, TaskJudge
+from hulc2_app.ui.agent import AgentController
 from hulc2_app.ui.agent_tab import chain_table, models_text, status_text
 from hulc2_app.ui.controller import AppController, UserError
+from hulc2_app.ui.judge import TaskJudge
 from hulc2_app.ui.models import ModelsController
 
 DEMOS = Path(__file__).parents[1] / "models"
