@@ -119,3 +119,17 @@ def test_a_store_of_absolute_paths_is_migrated_and_a_newer_one_refused(tmp_path)
         conn.execute(f"PRAGMA user_version={SCHEMA_VERSION + 1}")
     with pytest.raises(StoreError, match="newer hulc2-app"):
         AnnotationStore(moved / "annotations.sqlite3")
+
+
+def test_the_revision_changes_with_every_write_from_any_connection(tmp_path):
+    """Views poll revision() to refresh: a write through another store object (another process) changes it."""
+    store = AnnotationStore(tmp_path / "a.sqlite3")
+    store.register_recording("r", tmp_path / "r.mcap", 200, 15.0)
+    before = store.revision()
+    assert store.revision() == before
+    other = AnnotationStore(tmp_path / "a.sqlite3")
+    window = other.add("r", 0, 40, "open the drawer")
+    after_add = store.revision()
+    assert after_add != before
+    other.update(window.id, text="pull the drawer open")
+    assert store.revision() != after_add

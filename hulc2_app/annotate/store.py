@@ -125,6 +125,12 @@ class AnnotationStore:
             conn.execute("ROLLBACK")
             raise
 
+    def revision(self) -> tuple:
+        """Changes whenever any process writes the store (its files' sizes and times): views poll it to refresh
+        what they show after an annotation is saved here, in another tab or by `annotate` on the command line."""
+        stats = (p.stat() for p in (self.path, self.path.with_name(self.path.name + "-wal")) if p.exists())
+        return tuple((s.st_mtime_ns, s.st_size) for s in stats)
+
     def _relative(self, path: str | Path) -> str:
         """How a recording's path is stored: relative to the database's folder."""
         return os.path.relpath(Path(path).absolute(), self.path.parent.absolute())
