@@ -126,3 +126,21 @@ def test_egocentric_targets_put_the_block_under_the_hand_at_the_handover(physics
     np.testing.assert_allclose(blue, [0.0, 0.0, 0.06], atol=0.012)
     assert weights[0, 3] > 0.6 > weights[0, 3 * 4]  # near: heavy; the door knob, far away: light
     assert targets[0, -1] == pytest.approx(physics_env.tcp_pose()[0][2], abs=1e-5)
+
+
+def test_a_policy_finds_its_encoders_from_any_folder(tmp_path, monkeypatch):
+    """The demo policy's config.json names its encoders relative to the repository ("models/demo-affordance"):
+    run from elsewhere, they are found beside the policy run, and a copied models folder uses its own copies."""
+    from hulc2_app.policy.checkpoint import read_config
+    from hulc2_app.policy.encoders import encoder_folder
+
+    models = Path(__file__).parents[1] / "models"
+    copy = tmp_path / "moved"
+    for name in ("demo-policy", "demo-affordance", "demo-gripper-encoder"):
+        shutil.copytree(models / name, copy / name)
+    monkeypatch.chdir(tmp_path)
+    run = copy / "demo-policy"
+    assert encoder_folder("models/demo-affordance", run) == copy / "demo-affordance"
+    assert encoder_folder("nowhere/gone", run) == Path("nowhere/gone")  # loading it then says it is missing
+    encoders = FeatureEncoders.for_policy(read_config(run), run)
+    assert encoders is not None and encoders.dim("static") > 0

@@ -279,6 +279,6 @@ def _policy_maker(kind: str, folder: str | Path | None) -> tuple[Callable[[int],
     from hulc2_app.policy.encoders import FeatureEncoders
 
     folder = _checkpoint(kind, "policy", folder)
-    encoders = FeatureEncoders.for_policy(read_config(folder))
+    encoders = FeatureEncoders.for_policy(read_config(folder), folder)
     first = PolicyAgent(folder, encoders)  # checks the checkpoint now; its sentence encoder serves every agent
     return (lambda seed: PolicyAgent(folder, encoders, first.language, seed=seed)), first.language

@@ -107,7 +107,7 @@ def _evaluate(args: argparse.Namespace) -> dict:
     if unknown:
         raise UsageError(f"no task {', '.join(unknown)} in the catalog (`hulc2-app tasks` lists them)")
     paraphrases = read_paraphrases(args.paraphrases) if args.paraphrases else None
-    encoders = FeatureEncoders.for_policy(read_config(args.checkpoint))
+    encoders = FeatureEncoders.for_policy(read_config(args.checkpoint), args.checkpoint)
     # refuses a bad checkpoint before any rollout; its sentence encoder then serves every trial's agent
     language = PolicyAgent(args.checkpoint, encoders).language
     bar = None

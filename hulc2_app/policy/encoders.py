@@ -90,6 +90,19 @@ class AffordanceReadout:
         return F.adaptive_avg_pool2d(h, self.grid).flatten(1).float().cpu().numpy()
 
 
+def encoder_folder(stored: str, run: str | Path) -> Path:
+    """Where a policy run's encoder is now. Runs record it as given at training time (often relative to the
+    folder training ran from), so a relative one is looked for from the run, then as the run's sibling in
+    its models folder (where training puts runs), then from here: the app and `eval` work from any folder."""
+    path, run = Path(stored), Path(run)
+    if path.is_absolute():
+        return path
+    for candidate in (run / path, run.parent / path.name, path):
+        if (candidate / CONFIG).is_file():
+            return candidate
+    return path
+
+
 def load_encoder(folder: str | Path, readout: str = DEFAULT_READOUT, device: str = "cpu") -> ImageEncoder:
     """The encoder a run folder holds: a gripper encoder, or an affordance run read out by `readout`;
     EncoderError or CheckpointError (affordance/runs.py: damaged weights, another version) says what is wrong."""
@@ -129,16 +142,17 @@ class FeatureEncoders:
                     "gripper": {"folder": str(gripper), "readout": gripper_readout}})
 
     @classmethod
-    def for_policy(cls, meta: dict, device: str = "cpu") -> FeatureEncoders | None:
-        """The encoders a policy run (its config.json, `meta`) was trained with; None for a state policy.
-        EncoderError when they are gone or were retrained since (their keys no longer match)."""
+    def for_policy(cls, meta: dict, run: str | Path, device: str = "cpu") -> FeatureEncoders | None:
+        """The encoders the policy run in folder `run` (its config.json, `meta`) was trained with; None for a
+        state policy. EncoderError when they are gone or were retrained since (their keys no longer match)."""
         sources, keys = meta.get("encoders"), meta.get("features")
         if not keys:
             return None
         if not isinstance(sources, dict) or set(sources) != set(CAMERAS):
             raise EncoderError("the policy run does not say which encoders it was trained with; train it again")
         try:
-            encoders = cls.load(sources["static"]["folder"], sources["gripper"]["folder"],
+            encoders = cls.load(encoder_folder(sources["static"]["folder"], run),
+                                encoder_folder(sources["gripper"]["folder"], run),
                                 sources["static"]["readout"], sources["gripper"]["readout"],
                                 CacheConfig(**meta.get("cache") or {}), device)
         except (KeyError, TypeError) as exc:
