@@ -8,6 +8,7 @@ in the Hugging Face cache); nothing is ever downloaded at run time.
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -66,13 +67,28 @@ class SentenceEncoder:
         dimension = getattr(self._model, "get_embedding_dimension", None) or self._model.get_sentence_embedding_dimension
         self.dim = int(dimension())
         self._cache: dict[str, np.ndarray] = {}
+        self._lock = threading.Lock()  # one encoder serves the app's threads (shared_encoder)
 
     def encode(self, texts: list[str] | tuple[str, ...]) -> np.ndarray:
         """(len(texts), dim) float32 embeddings, L2-normalised."""
-        missing = sorted({t for t in texts if t not in self._cache})
-        if missing:
-            vectors = self._model.encode(missing, batch_size=64, convert_to_numpy=True, normalize_embeddings=True)
-            self._cache.update(zip(missing, vectors.astype(np.float32), strict=True))
-        if not texts:
-            return np.zeros((0, self.dim), np.float32)
-        return np.stack([self._cache[t] for t in texts])
+        with self._lock:
+            missing = sorted({t for t in texts if t not in self._cache})
+            if missing:
+                vectors = self._model.encode(missing, batch_size=64, convert_to_numpy=True, normalize_embeddings=True)
+                self._cache.update(zip(missing, vectors.astype(np.float32), strict=True))
+            if not texts:
+                return np.zeros((0, self.dim), np.float32)
+            return np.stack([self._cache[t] for t in texts])
+
+
+_SHARED: dict[str, SentenceEncoder] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_encoder(name: str = DEFAULT_MODEL) -> SentenceEncoder:
+    """The process's one encoder of a model: the app's judge, predictors and agents all need one, and each
+    copy costs ~90 MB and seconds to load."""
+    with _SHARED_LOCK:
+        if name not in _SHARED:
+            _SHARED[name] = SentenceEncoder(name)
+        return _SHARED[name]

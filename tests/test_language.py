@@ -1,8 +1,9 @@
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
+from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder, shared_encoder
 
 
 def test_packaged_encoder_loads_offline_and_caches():
@@ -17,3 +18,16 @@ def test_packaged_encoder_loads_offline_and_caches():
     again = encoder.encode(["open the drawer", "lift the red block"])
     np.testing.assert_array_equal(again, vectors[[2, 0]])
     assert encoder.encode([]).shape == (0, 384)
+
+
+def test_one_shared_encoder_serves_many_threads():
+    """The app's judge, predictor and agents share one encoder; encoding from threads at once gives each its own
+    sentences' vectors."""
+    encoder = shared_encoder()
+    assert shared_encoder(DEFAULT_MODEL) is encoder
+    texts = [f"push the block {i} times" for i in range(24)]
+    alone = SentenceEncoder(DEFAULT_MODEL).encode(texts)
+    with ThreadPoolExecutor(4) as pool:
+        parts = list(pool.map(lambda i: encoder.encode(texts[i::4]), range(4)))
+    for i, part in enumerate(parts):
+        np.testing.assert_allclose(part, alone[i::4], atol=1e-5)

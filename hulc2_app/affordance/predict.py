@@ -66,9 +66,9 @@ class AffordancePredictor:
         self.device = choose_device(device)
         self.model.to(self.device).eval()
         if encoder is None:
-            from hulc2_app.language import SentenceEncoder
+            from hulc2_app.language import shared_encoder
 
-            encoder = SentenceEncoder(meta["language_model"])
+            encoder = shared_encoder(meta["language_model"])
         self.encoder = encoder
         self.styles = StyleTable(read_styles(folder), encoder)
 

@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.language import SentenceEncoder, clean_instruction
+from hulc2_app.language import SentenceEncoder, clean_instruction, shared_encoder
 from hulc2_app.policy.checkpoint import load_policy
 from hulc2_app.policy.data import state_inputs
 from hulc2_app.sim.observation import Observation
@@ -76,7 +76,7 @@ class PolicyAgent:
                 raise PolicyError(f"{checkpoint} trained on {camera} features of encoder {key}, not of the given "
                                   f"encoder {encoder.key(camera)}; use the encoder it was trained with")
         self.encoder = encoder
-        self.language = language or SentenceEncoder(self.meta["language_model"])
+        self.language = language or shared_encoder(self.meta["language_model"])
         self.seed = seed
         self._goal = None
         self._instruction: str | None = None

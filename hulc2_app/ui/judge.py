@@ -78,12 +78,12 @@ class TaskJudge:
         return Judgement(self.wordings[self._keys[best]], "nearest", self._keys[best], float(score[best]))
 
     def _vectors_for(self) -> np.ndarray:
-        from hulc2_app.language import LanguageModelError, SentenceEncoder
+        from hulc2_app.language import LanguageModelError, shared_encoder
 
         with self._lock:
             if self._vectors is None:
                 try:
-                    self._encoder = SentenceEncoder()
+                    self._encoder = shared_encoder()
                 except LanguageModelError as exc:
                     raise UserError(f"{exc}; or choose the task to judge by") from None
                 self._vectors = self._encoder.encode(self._keys)
