@@ -2,7 +2,9 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import socket  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -15,6 +17,31 @@ from hulc2_app.sim.env import PlayTableEnv  # noqa: E402
 from hulc2_app.tasks.catalog import get_task  # noqa: E402
 from hulc2_app.tasks.expert import run_task  # noqa: E402
 from hulc2_app.tasks.start_states import sample_start  # noqa: E402
+
+# Debian's chromium, driven by Playwright (never `playwright install`); WebGL in software.
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def free_port() -> int:
+    """A port nothing listens on now, for an app under test."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Chromium for one test module's pages."""
+    if not Path(CHROMIUM).exists():
+        pytest.fail("the browser test needs Debian's chromium (apt-get install chromium; ./dev test installs it)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        yield browser
+        browser.close()
 
 
 def wait_for(predicate, timeout: float = 30.0, what: str = "condition", interval: float = 0.05):

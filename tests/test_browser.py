@@ -9,28 +9,17 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import free_port, wait_for
 from test_policy_runs import tiny_policy
 
 from hulc2_app.record.reader import inspect
 from hulc2_app.sim.rotations import quat_to_mat
 from hulc2_app.ui.app import App, ServeConfig
-
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pixel(camera, point: np.ndarray, box: dict) -> tuple[float, float]:
@@ -43,22 +32,10 @@ def pixel(camera, point: np.ndarray, box: dict) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.fail("the browser test needs Debian's chromium (apt-get install chromium; ./dev test installs it)")
     meshes = os.environ.get("HULC2_VIEW_MESHES", "low")  # headless Chromium renders WebGL in software
-    app = App(ServeConfig(port=_free_port(), recordings=str(tmp_path_factory.mktemp("ui-recordings")), view_meshes=meshes))
+    app = App(ServeConfig(port=free_port(), recordings=str(tmp_path_factory.mktemp("ui-recordings")), view_meshes=meshes))
     yield app
     app.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        yield browser
-        browser.close()
 
 
 def _shot(page, name: str, tmp_path: Path) -> None:
@@ -123,6 +100,10 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     instruction.press("Enter")
     wait_for(lambda: app.recordings.text.value == "close the gripper while moving forward", what="the text field")
     page.get_by_role("button", name="Save annotation").click()
+    # Motion only: the oracle sees no task in the window, so the save waits for a confirmation.
+    page.get_by_text("The oracle sees no task done").wait_for(timeout=10000)
+    assert not app.controller.store.windows()
+    page.get_by_role("button", name="Save anyway").click()
     rows = wait_for(lambda: app.controller.store.windows(), what="the annotation row")
     assert len(rows) == 1
     row = rows[0]
@@ -174,7 +155,7 @@ def training_app(recorded, tmp_path_factory):
     folder = tmp_path_factory.mktemp("ui-train")
     shutil.copytree(recorded[0], folder / "recordings")
     shutil.copytree(Path(__file__).parents[1] / "models" / "demo-affordance", folder / "models" / "demo-affordance")
-    app = App(ServeConfig(port=_free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
+    app = App(ServeConfig(port=free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
                           view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
     yield app
     app.close()

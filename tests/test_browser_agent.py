@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import free_port, wait_for
 from PIL import Image
-from test_browser import CHROMIUM, _free_port, _shot, browser  # noqa: F401 - browser: the Chromium fixture
+from test_browser import _shot
 
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.ui.agent_tab import overlay
@@ -26,12 +26,10 @@ TASK = get_task("lift_red_block_table")
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    if not Path(CHROMIUM).exists():
-        pytest.fail("the browser test needs Debian's chromium (apt-get install chromium; ./dev test installs it)")
     folder = tmp_path_factory.mktemp("ui-agent")
     for name in ("demo-affordance", "demo-gripper-encoder", "demo-policy"):
         shutil.copytree(DEMOS / name, folder / "models" / name)
-    app = App(ServeConfig(port=_free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
+    app = App(ServeConfig(port=free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
                           view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
     app.controller.agent.max_steps = 8  # the approach, then a few policy steps: the test is about the tab
     yield app
@@ -42,7 +40,7 @@ def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(BytesIO(png)).convert("RGB")).astype(int)
 
 
-def test_type_an_instruction_run_it_and_watch_the_agent(app, browser, tmp_path):  # noqa: F811 - the fixture
+def test_type_an_instruction_run_it_and_watch_the_agent(app, browser, tmp_path):
     page = browser.new_page(viewport={"width": 960, "height": 1000})
     page.goto(app.url)
     page.get_by_role("tab", name="Agent").wait_for(timeout=60000)

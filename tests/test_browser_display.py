@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
-from test_browser import CHROMIUM, FLAGS, _free_port
+from conftest import free_port, wait_for
 
 from hulc2_app.affordance.predict import Prediction
 from hulc2_app.annotate.store import AnnotationStore
@@ -119,23 +118,19 @@ def display_app(render_env, tmp_path_factory):
         store.register_recording(rec.recording_id, path, len(rec), rec.control_hz)
         store.add(rec.recording_id, 2, 12, "open the drawer", source="human")
     shutil.copytree(ROOT / "models" / "demo-affordance", folder / "models" / "demo-affordance")
-    app = App(ServeConfig(port=_free_port(), recordings=str(recordings), models=str(folder / "models"),
+    app = App(ServeConfig(port=free_port(), recordings=str(recordings), models=str(folder / "models"),
                           view_meshes="low"))
     yield app
     app.close()
 
 
 @pytest.fixture(scope="module")
-def page(display_app):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        page = browser.new_page(viewport={"width": 960, "height": 900})
-        page.goto(display_app.url)
-        page.get_by_role("tab", name="Train").wait_for(timeout=60000)
-        yield page
-        browser.close()
+def page(display_app, browser):
+    page = browser.new_page(viewport={"width": 960, "height": 900})
+    page.goto(display_app.url)
+    page.get_by_role("tab", name="Train").wait_for(timeout=60000)
+    yield page
+    page.close()
 
 
 @dataclasses.dataclass(frozen=True)

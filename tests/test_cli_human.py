@@ -11,6 +11,7 @@ from pathlib import Path
 
 from hulc2_app.cli import main
 from hulc2_app.cli.human import render
+from hulc2_app.record.collect import CollectReport, WorkerResult
 from hulc2_app.tasks.catalog import CATALOG
 from hulc2_app.wording import duration, figure, percent, plural, plus_minus
 
@@ -85,6 +86,11 @@ def test_data_commands_read_as_lines_and_tables(tmp_path, capsys):
     out = _run(capsys, "collect", "--minutes", "0.2", "--workers", "1", "--out", str(recordings), "--quiet")
     assert re.search(r"^wall_seconds: +\d+(\.\d+)? s$", out, re.M), out
     assert re.search(r"^  worker +path +frames +bytes", out, re.M) and " MB " in out
+    result = _json(capsys, "collect", "--minutes", "0.2", "--workers", "1", "--out", str(tmp_path / "again"),
+                   "--quiet")
+    assert re.search(rf"^tasks: {result['tasks_attempted']} attempted, {result['tasks_succeeded']} succeeded", out,
+                     re.M) and re.search(r"^  task +attempted +succeeded +failed +cut_short$", out, re.M)
+    assert all(re.search(rf"^  {task} +{row['attempted']} ", out, re.M) for task, row in result["per_task"].items())
     path = next(recordings.glob("*.mcap"))
     out = _run(capsys, "info", str(path))
     assert "frames:       180" in out and "duration_s:   12 s" in out and re.search(r"^  /robot_obs: +180$", out, re.M)
@@ -99,6 +105,23 @@ def test_data_commands_read_as_lines_and_tables(tmp_path, capsys):
     assert re.search(rf"^  {re.escape(path.name)} +180 ", out, re.M)
     assert _run(capsys, "cache", "prune", "--recordings", str(recordings), "--dry-run").strip() == "no stale caches"
     assert _run(capsys, "recover", str(recordings)).strip() == "nothing to recover"
+
+
+def test_collect_names_the_tasks_that_failed():
+    report = CollectReport([
+        WorkerResult(0, "a.mcap", 900, 10**6, 3, 1, [], 9.0, per_task={
+            "open_drawer": {"attempted": 2, "succeeded": 0, "failed": 2, "cut_short": 0},
+            "push_red_block_left": {"attempted": 1, "succeeded": 1, "failed": 0, "cut_short": 0}}),
+        WorkerResult(1, "b.mcap", 900, 10**6, 3, 1, [], 9.0, per_task={
+            "open_drawer": {"attempted": 1, "succeeded": 1, "failed": 0, "cut_short": 0},
+            "stack_block": {"attempted": 1, "succeeded": 0, "failed": 1, "cut_short": 0},
+            "lift_red_block_table": {"attempted": 1, "succeeded": 0, "failed": 0, "cut_short": 1}})], 10.0)
+    result = report.to_dict(15.0)
+    assert result["per_task"]["open_drawer"] == {"attempted": 3, "succeeded": 1, "failed": 2, "cut_short": 0}
+    out = render(result, "collect")
+    assert "tasks: 6 attempted, 2 succeeded, 1 cut short by the end of play" in out
+    assert "failed: open_drawer 2 of 3, stack_block 1 of 1" in out, out
+    assert re.search(r"^  open_drawer +3 +1 +2 +0$", out, re.M) and "per_task" not in out.split("workers:")[1]
 
 
 def test_a_training_result_shows_its_figures_in_their_units():

@@ -23,8 +23,11 @@ Kept windows get one of the task's training paraphrases; the held-out paraphrase
 from __future__ import annotations
 
 import collections
+import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -33,12 +36,40 @@ from hulc2_app.config import DATA, SimConfig
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.schemas import FINAL_SUFFIX
+from hulc2_app.wording import plural
 
 CALVIN_FRACTION = DATA.annotate_fraction
 WINDOW_RANGE = (24, 192)  # frames at 15 Hz: 1.6 s (a button press) to 12.8 s (the slowest skill with a lead-in)
 # random starts drawn per window wanted: most give none (no task, or one under way), the rest leave room
 # to choose the rarest tasks
 OVERSAMPLE = 10
+PROGRESS_EVERY = 200  # frames between progress reports while a recording's states are read
+# how far a folder-wide job is (0..1) and what it is doing, for a progress bar (CLI and browser alike)
+Progress = Callable[[float, str], None]
+PROGRESS_EVENT = "progress"  # a progress line's "event" (`--json` writes them on stderr; the Train tab reads them)
+
+
+def no_progress(fraction: float, text: str) -> None:
+    """The progress report of a caller that shows none."""
+
+
+def progress_lines(stream: TextIO) -> Progress:
+    """A Progress that writes one JSON line per report, {"event": "progress", "progress": share, "text": what}."""
+    def write(fraction: float, text: str) -> None:
+        print(json.dumps({"event": PROGRESS_EVENT, "progress": fraction, "text": text}), file=stream, flush=True)
+
+    return write
+
+
+def parse_progress(line: str) -> tuple[float, str] | None:
+    """(share, what) of a progress line; None for any other line (a message, a warning, a traceback)."""
+    try:
+        event = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    if not isinstance(event, dict) or event.get("event") != PROGRESS_EVENT:
+        return None
+    return float(event["progress"]), str(event["text"])
 
 
 @dataclass
@@ -67,15 +98,18 @@ def scan(directory: str | Path, store: AnnotationStore) -> tuple[list[RecordingS
     return valid, skipped
 
 
-def _snapshots(path: str, env) -> list:
-    """The oracle's view (symbolic.Snapshot) of every frame of a recording, from its recorded states."""
+def _snapshots(path: str, env, on_frame: Callable[[int], None] = lambda k: None) -> list:
+    """The oracle's view (symbolic.Snapshot) of every frame of a recording, from its recorded states (on_frame(k)
+    every PROGRESS_EVERY frames)."""
     from hulc2_app.tasks.symbolic import snapshot
 
     snapshots = []
     with Recording(path) as recording:
-        for frame in recording.iter_frames(images=False):
+        for k, frame in enumerate(recording.iter_frames(images=False)):
             env.set_state(frame["state"])
             snapshots.append(snapshot(env))
+            if k % PROGRESS_EVERY == 0:
+                on_frame(k)
     return snapshots
 
 
@@ -121,8 +155,11 @@ def _rarest_first(candidates: list[tuple[int, int, str]], wanted: int, counts: c
 
 
 def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float = CALVIN_FRACTION, seed: int = 0,
-                  window_range: tuple[int, int] = WINDOW_RANGE, oversample: int = OVERSAMPLE) -> AutoReport:
-    """Top each recording up to about fraction x frames oracle-checked windows, the rarest tasks first."""
+                  window_range: tuple[int, int] = WINDOW_RANGE, oversample: int = OVERSAMPLE,
+                  on_progress: Progress = no_progress) -> AutoReport:
+    """Top each recording up to about fraction x frames oracle-checked windows, the rarest tasks first (a file
+    that cannot be read is skipped, with why, and the others are annotated); on_progress(share of frames done,
+    what) as it goes."""
     if not 0 < fraction <= 1:
         raise AnnotationError(f"the share of frames to annotate must be in (0, 1] (CALVIN's is 0.01), got {fraction}")
     lo, hi = window_range
@@ -136,17 +173,23 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
     report = AutoReport(recordings=len(summaries), frames=sum(s.frames for s in summaries), skipped=skipped)
     counts = collections.Counter(w.task for w in store.windows() if w.task)
     env = None
-    for summary in summaries:
+    total, done = max(report.frames, 1), 0  # frames of the recordings before this one
+    for number, summary in enumerate(summaries, 1):
         existing = store.windows(summary.recording_id)
         wanted = max(1, int(round(fraction * summary.frames))) - len(existing)
+        where = f"recording {number} of {len(summaries)}"
+        base, done = done, done + summary.frames
         if summary.frames <= lo or wanted <= 0:
             continue
         env = env or PlayTableEnv(SimConfig(render=False))
+        # reading the states is about half the work on a recording, judging the windows the other half
         try:
-            snapshots = _snapshots(summary.path, env)
+            snapshots = _snapshots(summary.path, env, lambda k, base=base, where=where: on_progress(
+                (base + k / 2) / total, f"{where}: reading its states"))
         except (RecordingError, OSError) as exc:  # damage inside the file: the rest of the batch goes on
             report.skipped.append(f"{summary.path}: {exc}")
             continue
+        on_progress((base + summary.frames / 2) / total, f"{where}: judging windows")
         taken = {(w.start_frame, w.end_frame) for w in existing}
         candidates = [c for c in _candidates(snapshots, summary.jumps, wanted * oversample, window_range, rng)
                       if c[:2] not in taken]
@@ -157,4 +200,5 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
             store.add(summary.recording_id, start, end, text, task=task.name, source="auto")
             report.added += 1
             report.per_task[task.name] = report.per_task.get(task.name, 0) + 1
+    on_progress(1.0, f"{plural(report.added, 'window')} added")
     return report

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.annotate.auto import Progress, no_progress, scan
 from hulc2_app.annotate.store import AnnotationStore
-from hulc2_app.config import DATA, SimConfig
+from hulc2_app.config import DATA, FOLDERS, SimConfig
 from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.cameras import CameraCalibration
@@ -33,6 +34,7 @@ from hulc2_app.sim.contacts import fingers_in_contact
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Frame
 from hulc2_app.sim.rotations import euler_to_mat, yaw_of
+from hulc2_app.training.run_folder import write_atomically
 
 DEFAULT_HORIZON = DATA.label_horizon
 CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the close command
@@ -88,9 +90,10 @@ class LabelSet:
             getattr(self, name).extend(getattr(other, name))
 
     def save(self, path: str | Path) -> Path:
+        """Write the set as one .npz, whole or not at all (the Train tab reads it while it may be rewritten)."""
         path = Path(path)
-        np.savez_compressed(
-            path,
+        write_atomically(path, lambda f: np.savez_compressed(
+            f,
             recording_id=np.array(self.recording_id), frame=np.array(self.frame, dtype=np.int64),
             window_id=np.array(self.window_id, dtype=np.int64), text=np.array(self.text), task=np.array(self.task),
             static_uv=np.array(self.static_uv, dtype=np.float32).reshape(-1, 2),
@@ -100,7 +103,7 @@ class LabelSet:
             interaction_frame=np.array(self.interaction_frame, dtype=np.int64),
             grip=np.array(self.grip, dtype=np.float32), yaw=np.array(self.yaw, dtype=np.float32),
             approach=np.array(self.approach, dtype=np.float32).reshape(-1, 3),
-        )
+        ))
         return path
 
     def stats(self) -> dict:
@@ -242,15 +245,16 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
     return out
 
 
-def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON) -> LabelSet:
+def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON,
+                on_progress: Progress = no_progress) -> LabelSet:
     """Labels of every annotated recording in the folder; one that cannot be read is skipped (in
-    `skipped`, with why) and the others are labelled."""
+    `skipped`, with why) and the others are labelled. on_progress(share of recordings done, what) as it goes."""
 
     env = PlayTableEnv(SimConfig(render=False))
     labels = LabelSet()
-    for recording_id, info in store.recordings().items():
-        if not Path(info["path"]).exists() or not store.windows(recording_id):
-            continue
+    annotated = [info for rid, info in store.recordings().items() if Path(info["path"]).exists() and store.windows(rid)]
+    for number, info in enumerate(annotated):
+        on_progress(number / len(annotated), f"recording {number + 1} of {len(annotated)}")
         part = LabelSet()  # a file that fails half-way adds nothing
         try:
             with Recording(info["path"]) as recording:
@@ -259,7 +263,20 @@ def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DE
             labels.skipped.append(f"{info['path']}: {exc}")
             continue
         labels.extend(part)
+    on_progress(1.0, f"{len(labels)} labelled frames")
     return labels
+
+
+def extract_labels(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON,
+                   out: str | Path | None = None, on_progress: Progress = no_progress) -> dict:
+    """`labels extract`: register the folder's recordings, label their annotated frames and save the set (by
+    default as the folder's labels file); its stats with where it went. Damaged files are skipped with why."""
+    skipped = scan(directory, store)[1]
+    labels = extract_all(directory, store, horizon, on_progress)
+    labels.skipped[:0] = skipped
+    out = Path(out or FOLDERS.labels_path(directory))
+    labels.save(out)
+    return {"saved": str(out), **labels.stats()}
 
 
 def stats_json(labels: LabelSet) -> str:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
+from collections.abc import Callable, Iterator
 
 from hulc2_app.cli.common import AddCommand, UsageError, open_store
 from hulc2_app.config import DATA, FOLDERS
@@ -54,10 +56,12 @@ def _annotate(args: argparse.Namespace) -> dict:
         raise UsageError(f"no recordings folder at {args.recordings}")
     store = open_store(args.recordings)
     if args.action == "auto":
-        try:
-            return auto_annotate(args.recordings, store, fraction=args.fraction, seed=args.seed).to_dict()
-        except ValueError as exc:
-            raise UsageError(str(exc)) from None
+        with _progress_bar("annotate", args) as progress:
+            try:
+                return auto_annotate(args.recordings, store, fraction=args.fraction, seed=args.seed,
+                                     on_progress=progress).to_dict()
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
     scan(args.recordings, store)
     if args.action == "stats":
         from hulc2_app.tasks.catalog import TASKS
@@ -103,19 +107,34 @@ def _cache(args: argparse.Namespace) -> dict:
 
 
 def _labels(args: argparse.Namespace) -> dict:
-    from hulc2_app.annotate.auto import scan
-    from hulc2_app.annotate.labels import extract_all
+    from hulc2_app.annotate.labels import extract_labels
 
     if not os.path.isdir(args.recordings):
         raise UsageError(f"no recordings folder at {args.recordings}")
     if args.horizon < 1:
         raise UsageError("--horizon must be at least 1 frame")
-    store = open_store(args.recordings)
-    scan(args.recordings, store)
-    labels = extract_all(args.recordings, store, args.horizon)
-    out = str(args.out or FOLDERS.labels_path(args.recordings))
-    labels.save(out)
-    return {"saved": out, **labels.stats()}
+    store = open_store(args.recordings)  # a damaged store is refused before any bar is drawn
+    with _progress_bar("labels", args) as progress:
+        return extract_labels(args.recordings, store, args.horizon, args.out, progress)
+
+
+@contextlib.contextmanager
+def _progress_bar(what: str, args: argparse.Namespace) -> Iterator[Callable[[float, str], None]]:
+    """A folder job's progress (annotate/auto.py Progress) on stderr: a percentage bar, or with --json the progress
+    lines the Train tab reads (progress_lines); nothing with --quiet."""
+    from tqdm import tqdm
+
+    from hulc2_app.annotate.auto import no_progress, progress_lines
+
+    if args.quiet or args.json:
+        yield no_progress if args.quiet else progress_lines(sys.stderr)
+        return
+    with tqdm(total=100, desc=what, unit="%", file=sys.stderr, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}") as bar:
+        def progress(fraction: float, text: str) -> None:
+            bar.n = round(100 * fraction)
+            bar.set_postfix_str(text)  # refreshes the bar
+
+        yield progress
 
 
 def add_commands(add: AddCommand) -> None:

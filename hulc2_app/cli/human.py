@@ -171,6 +171,23 @@ def _play(result: dict) -> list[str]:
     return out
 
 
+def _collect(result: dict) -> list[str]:
+    """The figures, then the tasks: the failed ones named with their counts, a table per task, the workers."""
+    shown = {k: v for k, v in result.items()
+             if k not in ("tasks_attempted", "tasks_succeeded", "per_task", "workers")}
+    per_task = result.get("per_task", {})
+    failed = sorted(((row["failed"], task) for task, row in per_task.items() if row["failed"]), reverse=True)
+    cut = sum(row["cut_short"] for row in per_task.values())
+    out = [*lines(shown), f"tasks: {result['tasks_attempted']} attempted, {result['tasks_succeeded']} succeeded"
+           + (f", {cut} cut short by the end of play" if cut else "")]
+    out.append("failed: " + (", ".join(f"{task} {n} of {per_task[task]['attempted']}" for n, task in failed)
+                             if failed else "none"))
+    if per_task:
+        out += ["per_task:", *table([{"task": task, **row} for task, row in per_task.items()], 1)]
+    workers = [{k: v for k, v in w.items() if k != "per_task"} for w in result.get("workers", [])]
+    return out + (["workers:", *table(workers, 1)] if workers else [])
+
+
 def _recover(result: dict) -> list[str]:
     recovered, alone = len(result["recovered"]), len(result["left_alone"])
     return [f"recovered {plural(recovered, 'file')}, left {plural(alone, 'file')} alone (one line each above)"
@@ -210,7 +227,7 @@ def _evaluate_policy(result: dict) -> list[str]:
 
 
 FORMATTERS: dict[str, Callable[[dict], list[str]]] = {
-    "tasks": _tasks, "chains": _chains, "play": _play, "recover": _recover, "cache prune": _prune,
+    "tasks": _tasks, "chains": _chains, "play": _play, "collect": _collect, "recover": _recover, "cache prune": _prune,
     "annotate stats": _stats, "predict affordance": _predict, "evaluate policy": _evaluate_policy,
 }
 

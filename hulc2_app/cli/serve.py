@@ -27,7 +27,7 @@ def _serve(args: argparse.Namespace) -> dict | None:
     from hulc2_app.ui.errors import UserError
 
     config = ServeConfig(host=args.host, port=args.port, recordings=args.recordings, models=args.models,
-                         token=args.token, allow_remote=args.allow_remote)
+                         view_meshes=args.view_meshes, token=args.token, allow_remote=args.allow_remote)
     try:
         app = App(config)
     except ListenError as exc:
@@ -72,3 +72,6 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a --host that is not a loopback address and any Host header (the token still applies)")
     p.add_argument("--headless", action="store_true", help="do not open a browser (servers, tests)")
+    p.add_argument("--view-meshes", choices=("full", "low"), default="full",
+                   help="the robot's meshes in the 3D view: full (~130k triangles) or low (~2.6k, the cameras' "
+                        "low-poly set) for a browser without a GPU, which draws WebGL in software")

@@ -36,6 +36,7 @@ class WorkerResult:
     blocks_lost: list[str]
     seconds: float
     error: str | None = None
+    per_task: dict[str, dict[str, int]] = field(default_factory=dict)  # PlayReport.per_task()
 
 
 @dataclass
@@ -46,6 +47,16 @@ class CollectReport:
     @property
     def frames(self) -> int:
         return sum(w.frames for w in self.workers)
+
+    def per_task(self) -> dict[str, dict[str, int]]:
+        """Every worker's attempts, successes, failures and attempts cut short by play's end, per task (by name)."""
+        out: dict[str, dict[str, int]] = {}
+        for w in self.workers:
+            for task, counts in w.per_task.items():
+                row = out.setdefault(task, dict.fromkeys(counts, 0))
+                for key, n in counts.items():
+                    row[key] += n
+        return dict(sorted(out.items()))
 
     def to_dict(self, control_hz: float) -> dict:
         simulated = self.frames / control_hz
@@ -61,6 +72,7 @@ class CollectReport:
             "tasks_attempted": sum(w.tasks_attempted for w in self.workers),
             "tasks_succeeded": sum(w.tasks_succeeded for w in self.workers),
             "blocks_lost": sum(len(w.blocks_lost) for w in self.workers),
+            "per_task": self.per_task(),
             "errors": [w.error for w in self.workers if w.error],
             "workers": [w.__dict__ for w in self.workers],
         }
@@ -115,7 +127,8 @@ def _worker(index: int, steps: int, seed: int, out: str) -> WorkerResult:
     frames, size = session.recorder.frames, session.recorder.bytes_written
     path = session.close()
     return WorkerResult(index, str(path), frames, path.stat().st_size if path.exists() else size,
-                        report.attempted, report.succeeded, report.blocks_lost, time.perf_counter() - started)
+                        report.attempted, report.succeeded, report.blocks_lost, time.perf_counter() - started,
+                        per_task=report.per_task())
 
 
 def collect(minutes: float, workers: int, out: str | Path, seed: int, show_progress: bool = True) -> CollectReport:

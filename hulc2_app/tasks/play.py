@@ -41,6 +41,7 @@ class PlayEvent:
     end_step: int
     success: bool
     why: str | None = None  # what stopped a failed attempt, in words
+    cut_short: bool = False  # play's end came before the task's own step budget (not the skill's failure)
 
 
 @dataclass
@@ -57,6 +58,16 @@ class PlayReport:
     @property
     def succeeded(self) -> int:
         return sum(e.success for e in self.events)
+
+    def per_task(self) -> dict[str, dict[str, int]]:
+        """Per task attempted: attempts, successes, failures and attempts cut short by play's end (which say
+        nothing about the skill), so a summary can name the tasks that failed."""
+        out: dict[str, dict[str, int]] = {}
+        for e in self.events:
+            row = out.setdefault(e.task, {"attempted": 0, "succeeded": 0, "failed": 0, "cut_short": 0})
+            row["attempted"] += 1
+            row["succeeded" if e.success else "cut_short" if e.cut_short else "failed"] += 1
+        return out
 
     def to_dict(self, control_hz: float) -> dict:
         return {
@@ -112,8 +123,10 @@ def scripted_play(env: PlayTableEnv, steps: int, seed: int, config: PlayConfig =
         budget = min(config.max_task_steps, steps - report.steps)
         run = run_task(env, task, config.waypoint_noise, rng, max_steps=budget, on_step=count, finish=True)
         counts[task.name] += 1
+        short = budget < config.max_task_steps
         event = PlayEvent(task.name, start, report.steps, bool(run.success),
-                          None if run.success else failure_text(run, budget < config.max_task_steps))
+                          None if run.success else failure_text(run, short),
+                          not run.success and run.reason == "budget" and short)
         report.events.append(event)
         if on_event is not None:
             on_event(event)

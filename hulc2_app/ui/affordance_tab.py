@@ -1,7 +1,9 @@
 """Affordance tab: what the active model thinks an instruction refers to, on the live or a recorded frame.
 
-The heatmap is laid over the static camera image with the argmax (cyan) and, on a labelled recorded
-frame, the label (yellow); the predicted 3D point is a marker in the scene.
+The heatmap is laid over the static camera image (or left off, the image with the marks only) with the argmax
+(cyan) and, on a labelled recorded frame, the label (yellow); a second instruction is predicted on the same
+frame and shown beside the first. The image is sent enlarged (nearest neighbour), so the sidebar shows it
+fitted and viser's expand button shows it at full size; the predicted 3D point is a marker in the scene.
 """
 
 from __future__ import annotations
@@ -15,12 +17,30 @@ import viser
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.ui.controller import AffordanceView, AppController
 from hulc2_app.ui.errors import UserError, notify_error
-from hulc2_app.ui.images import PREDICTION_COLOR, heat_overlay, mark
+from hulc2_app.ui.images import PREDICTION_COLOR, captioned, enlarge, heat_overlay, mark, side_by_side
 from hulc2_app.ui.scene_view import as_tuple
 from hulc2_app.wording import figure, plus_minus
 
 SOURCES = ("Live camera", "Recorded frame (Recordings tab)")
 FOLLOW_PERIOD_S = 0.5
+ENLARGE = 3  # the 200 px camera image as 600 px: what viser's expand button shows
+
+
+def heat_view(view: AffordanceView, overlay: bool = True) -> np.ndarray:
+    """One prediction as an image: the heatmap over the camera image (or the image alone), the label's and the
+    argmax's marks, enlarged."""
+    image = heat_overlay(view.rgb, view.prediction.heatmap) if overlay else view.rgb
+    if view.label is not None:
+        image = mark(image, view.label.static_uv, radius=5)
+    return enlarge(mark(image, view.prediction.pixel, radius=6, color=PREDICTION_COLOR), ENLARGE)
+
+
+def compared(views: list[AffordanceView], overlay: bool = True) -> np.ndarray:
+    """The predictions side by side, each under its instruction and peak (a single one without a caption)."""
+    if len(views) == 1:
+        return heat_view(views[0], overlay)
+    return side_by_side([captioned(heat_view(v, overlay), f"{v.text} · peak {100 * float(v.prediction.heatmap.max()):.1f}%")
+                         for v in views])
 
 
 def result_text(view: AffordanceView) -> str:
@@ -56,18 +76,34 @@ class AffordanceTab:
         self.source = server.gui.add_dropdown("Frame", options=SOURCES, initial_value=SOURCES[0])
         self.text = server.gui.add_text("Instruction", initial_value="lift the red block")
         self.text.on_update(lambda event: self._predict(event.client, quiet=True))
+        self.compare = server.gui.add_text("Compare with", initial_value="",
+                                           hint="a second instruction on the same frame, shown beside the first")
+        self.compare.on_update(lambda event: self._predict(event.client, quiet=True))
         predict = server.gui.add_button("Predict", color="blue")
         predict.on_click(lambda event: self._predict(event.client))
         self.follow = server.gui.add_checkbox("Follow the live camera (2 Hz)", initial_value=False)
         self.follow.on_update(lambda event: self._follow_changed())
-        self.image = server.gui.add_image(np.zeros((200, 200, 3), np.uint8), label="heatmap on the static camera")
+        self.overlay = server.gui.add_checkbox("Heatmap over the image", initial_value=True,
+                                               hint="off: the camera image with the argmax (and label) marks only")
+        self.overlay.on_update(lambda event: self._redraw())
+        # PNG: exact pixels (sharp cells and marks), and smaller than a JPEG of the enlarged image
+        self.image = server.gui.add_image(np.zeros((200, 200, 3), np.uint8), format="png",
+                                          label="heatmap on the static camera (expand for the full size)")
         self.result = server.gui.add_markdown("Type an instruction and press Predict.")
         self.marker = server.scene.add_icosphere("/affordance/prediction", radius=0.015, color=PREDICTION_COLOR,
                                                  visible=False)
         self.label_marker = server.scene.add_icosphere("/affordance/label", radius=0.012, color=(255, 230, 0),
                                                        visible=False)
-        self.view: AffordanceView | None = None
+        self.views: list[AffordanceView] = []
         self._stop_follow = threading.Event()
+
+    @property
+    def view(self) -> AffordanceView | None:
+        """The prediction for the instruction (the first of those shown)."""
+        return self.views[0] if self.views else None
+
+    def _texts(self) -> list[str]:
+        return [self.text.value] + ([self.compare.value] if self.compare.value.strip() else [])
 
     def _frame(self) -> int | None:
         if self.source.value == SOURCES[0]:
@@ -80,28 +116,31 @@ class AffordanceTab:
     def _predict(self, client, quiet: bool = False) -> None:
         """quiet: a text edit, not a button press; problems show in the result line, not as pop-ups."""
         try:
-            view = self.controller.predict_affordance(self.text.value, self._frame())
+            views = self.controller.predict_affordances(self._texts(), self._frame())
         except Hulc2Error as exc:
             if quiet:
                 self.result.content = f"**Cannot predict:** {exc}"
             else:
                 notify_error(client, exc)
             return
-        self.show(view)
+        self.show(*views)
 
-    def show(self, view: AffordanceView) -> None:
-        p = view.prediction
-        image = heat_overlay(view.rgb, p.heatmap)
-        if view.label is not None:
-            image = mark(image, view.label.static_uv, radius=5)
-        self.image.image = mark(image, p.pixel, radius=6, color=PREDICTION_COLOR)
-        self.result.content = result_text(view)
+    def show(self, *views: AffordanceView) -> None:
+        """The predictions (one per instruction, on one frame) in the image, the text and the scene."""
+        view, p = views[0], views[0].prediction
+        self.views = list(views)
+        self._redraw()
+        self.result.content = "\n\n".join(result_text(v) for v in views)
         self.marker.position = as_tuple(p.world)
         self.marker.visible = True
         if view.label is not None:
             self.label_marker.position = as_tuple(view.label.world)
         self.label_marker.visible = view.label is not None
-        self.view = view
+
+    def _redraw(self) -> None:
+        views = self.views
+        if views:
+            self.image.image = compared(views, self.overlay.value)
 
     def _follow_changed(self) -> None:
         self._stop_follow.set()
@@ -113,7 +152,7 @@ class AffordanceTab:
     def _follow(self, stop: threading.Event) -> None:
         while not stop.wait(FOLLOW_PERIOD_S):
             try:
-                self.show(self.controller.predict_affordance(self.text.value, None))
+                self.show(*self.controller.predict_affordances(self._texts(), None))
             except Hulc2Error as exc:
                 self.result.content = f"**Cannot predict:** {exc}"
                 stop.wait(2.0)

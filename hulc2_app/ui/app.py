@@ -87,7 +87,7 @@ class App:
         with tabs.add_tab("Teleop"):
             self.teleop = TeleopTab(self.server, self.controller.teleop)
         with tabs.add_tab("Recordings"):
-            self.recordings = RecordingsTab(self.server, self.controller.recordings)
+            self.recordings = RecordingsTab(self.server, self.controller.recordings, self.view)
         with tabs.add_tab("Train"):
             self.train = TrainTab(self.server, self.controller.models)
         with tabs.add_tab("Affordance"):
@@ -95,6 +95,8 @@ class App:
         with tabs.add_tab("Agent"):
             self.agent = AgentTab(self.server, self.controller.agent)
         self.teleop.on_recording_saved = lambda path: self.recordings.select_newest()
+        # Grabbing the gizmo is about the live robot: the 3D view leaves a recording under review.
+        self.teleop.gizmo.on_update(lambda event: self.recordings.show_live() if event.client is not None else None)
         self.controller.agent.run_listeners.append(self._gizmo_to_goal)
         self.controller.teleop.loop.add_listener(lambda env, obs, info: self.view.update(env))
         self.server.on_client_connect(SceneView.default_camera)
@@ -115,6 +117,7 @@ class App:
             self.teleop.gizmo.position, self.teleop.gizmo.wxyz = as_tuple(pos), as_tuple(wxyz)
 
     def close(self) -> None:
+        self.recordings.close()
         self.affordance.close()
         self.agent.close()
         self.controller.close()

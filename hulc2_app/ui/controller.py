@@ -9,6 +9,7 @@ Errors are `Hulc2Error`s with messages meant for the user; the tabs show them as
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +76,10 @@ class AppController:
 
     def predict_affordance(self, text: str, frame: int | None = None) -> AffordanceView:
         """The active model on the live static camera (frame None) or a frame of the open recording."""
+        return self.predict_affordances([text], frame)[0]
+
+    def predict_affordances(self, texts: Sequence[str], frame: int | None = None) -> list[AffordanceView]:
+        """Each instruction on one and the same frame (the live camera read once), to compare them."""
         from hulc2_app.annotate.labels import static_calibration
 
         if frame is None:
@@ -87,5 +92,8 @@ class AppController:
             rgb = self.recordings.frame(frame)["rgb_static"]
             calibration = static_calibration(self.recordings.opened)
             label = self.recordings.frame_labels().get(int(frame))
-        prediction, run = self.models.predict(rgb, text, calibration)
-        return AffordanceView(prediction, rgb, run, " ".join(text.split()), frame, label)
+        views = []
+        for text in texts:
+            prediction, run = self.models.predict(rgb, text, calibration)
+            views.append(AffordanceView(prediction, rgb, run, " ".join(text.split()), frame, label))
+        return views

@@ -1,4 +1,5 @@
-"""What the tabs draw: cross-hair markers and heatmap overlays on camera images, and status dots in their text."""
+"""What the tabs draw: cross-hair markers and heatmap overlays on camera images, enlarged and captioned views
+side by side, and status dots in their text."""
 
 from __future__ import annotations
 
@@ -37,6 +38,38 @@ def heat_overlay(image: np.ndarray, heat: np.ndarray, decades: float = 3.0, stre
     color = np.stack([np.interp(level, stops, _RAMP[:, c]) for c in range(3)], axis=-1)
     alpha = strength * level[..., None]
     return (image * (1 - alpha) + color * alpha).astype(np.uint8)
+
+
+def enlarge(image: np.ndarray, factor: int) -> np.ndarray:
+    """The image `factor` times wider and higher, each pixel a block (nearest neighbour): a heatmap's cells and a
+    marker's pixels stay sharp instead of being smoothed away."""
+    return np.repeat(np.repeat(image, factor, axis=0), factor, axis=1)
+
+
+def captioned(image: np.ndarray, caption: str, height: int = 36) -> np.ndarray:
+    """The image under a white strip with the caption in it (cut with "..." where it does not fit)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default(size=int(height * 0.55))
+    width = image.shape[1]
+    text = caption
+    while text and font.getlength(text) > width - 12:
+        text = text[:-1]
+    if text != caption:
+        text = text[:-3].rstrip() + "..."
+    strip = Image.new("RGB", (width, height), "white")
+    ImageDraw.Draw(strip).text((6, height / 2), text, fill="black", font=font, anchor="lm")
+    return np.concatenate([np.asarray(strip), image[..., :3]], axis=0)
+
+
+def side_by_side(images: list[np.ndarray], gap: int = 8) -> np.ndarray:
+    """Images of one height in a row, white gaps between them."""
+    height = images[0].shape[0]
+    spacer = np.full((height, gap, 3), 255, np.uint8)
+    row: list[np.ndarray] = []
+    for image in images:
+        row += [spacer, image] if row else [image]
+    return np.concatenate(row, axis=1)
 
 
 def dot(color: str) -> str:

@@ -20,7 +20,8 @@ from hulc2_app.affordance.runs import CheckpointError, read_config
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.policy import runs as policy_runs
 from hulc2_app.sim.cameras import CameraCalibration
-from hulc2_app.training.run_folder import ACTIVE_FILE, FILES, Run, RunKind
+from hulc2_app.training.run_folder import ACTIVE_FILE, FILES, Run, RunKind, read_json
+from hulc2_app.ui.data_jobs import DataJobs
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 
@@ -40,6 +41,7 @@ class ModelsController:
         self.models_dir = Path(models_dir)
         self.recordings_dir = Path(recordings_dir)
         self.store = store
+        self.data = DataJobs(self.recordings_dir, store)  # auto-annotate, extract labels, the data watch
         self.job: TrainingJob | None = None
         self.job_listeners: list[Callable[[TrainingJob], None]] = []  # called from the job's threads
         self._predictor: AffordancePredictor | None = None
@@ -50,6 +52,7 @@ class ModelsController:
         self._lock = threading.Lock()
 
     def close(self) -> None:
+        self.data.close()
         if self.job is not None:
             self.job.cancel()
 
@@ -64,7 +67,8 @@ class ModelsController:
             raise UserError(f"pick another run name: {name!r} exists or is not a plain folder name")
         options = TrainOptions(str(self.recordings_dir), str(self.models_dir / name), kind, settings)
         if not self.store.windows():
-            raise UserError("no annotated windows yet: annotate recordings (Recordings tab or `annotate auto`) first")
+            raise UserError("no annotated windows yet: press Auto-annotate under Data (or annotate recordings in the "
+                            "Recordings tab) first")
         self.models_dir.mkdir(parents=True, exist_ok=True)
         self.job = TrainingJob(options, on_change=self._on_job_change)
         return self.job
@@ -88,9 +92,26 @@ class ModelsController:
         policy), re-read only when models/ changed."""
         return self._listing(kind)[1]
 
+    def active_reason(self, kind: str = "affordance") -> str | None:
+        """Why the kind's active run is the one (RunKind.active's rule): "chosen" when models/active.json names
+        it, else "best kept evaluation" (saying why a choice was passed over), None without an active run."""
+        active = self.active_run(kind)
+        if active is None:
+            return None
+        chosen = (read_json(self.models_dir / ACTIVE_FILE) or {}).get(kind)
+        if chosen == active.name:
+            return "chosen"
+        usable = [r for r in self.runs(kind) if r.usable]
+        why = ("the only usable run" if len(usable) == 1 else "best kept evaluation" if active.best else
+               "newest run, none evaluated yet")
+        if chosen:
+            problem = next((r.problem for r in self.runs(kind) if r.name == chosen), "it is gone")
+            why += f"; the chosen {chosen} cannot be used: {problem}"
+        return why
+
     def _listing(self, kind: str) -> tuple[list[Run], Run | None]:
         runs_of = _run_kind(kind)
-        key = self._folder_times()
+        key = self.folder_times()
         listed = self._listed
         if listed is None or listed[0] != key:
             listed = self._listed = (key, {})
@@ -99,7 +120,7 @@ class ModelsController:
             listed[1][kind] = (runs, runs_of.active(self.models_dir, runs))
         return listed[1][kind]
 
-    def _folder_times(self) -> tuple:
+    def folder_times(self) -> tuple:
         """Modification times of models/, active.json and each run folder and its files: a run appearing,
         finishing an evaluation or being chosen changes one of them."""
         if not self.models_dir.is_dir():

@@ -3,6 +3,10 @@
 viser runs callbacks concurrently (the window slider alone triggers a suggestion on every move), and
 they share one open Recording (one file handle, one seeking reader) and one physics-only env that
 judges recorded states: one lock serialises everything that touches either.
+
+Before an annotation is saved, check_annotation says where it contradicts what is known: the oracle saw no task in
+the window, or another task than the instruction reads as (ui/judge.py), or the window mostly overlaps one that
+already has another instruction.
 """
 
 from __future__ import annotations
@@ -15,12 +19,17 @@ import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore, Window
 from hulc2_app.config import SimConfig
+from hulc2_app.language import clean_instruction
 from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.observation import Frame
 from hulc2_app.ui.errors import UserError
+from hulc2_app.ui.judge import Judgement, TaskJudge
+from hulc2_app.ui.replay import scene_version_problem
+
+MOSTLY = 0.5  # a window overlapping more than this share of the shorter one is about the same stretch
 
 
 @dataclass
@@ -48,6 +57,33 @@ class FrameLabel:
     world: np.ndarray
 
 
+def overlap_share(a: tuple[int, int], b: tuple[int, int]) -> float:
+    """How much two inclusive frame windows overlap, as a share of the shorter one."""
+    shared = min(a[1], b[1]) - max(a[0], b[0]) + 1
+    return max(shared, 0) / min(a[1] - a[0] + 1, b[1] - b[0] + 1)
+
+
+def contradictions(window: tuple[int, int], text: str, seen: list[str] | None, judged: Judgement | None,
+                   others: list[Window]) -> list[str]:
+    """What speaks against annotating `window` with `text`, each with what to do about it: the oracle's tasks done in
+    the window (None: not judged), the instruction's judged catalog task, the recording's other windows."""
+    start, end = window
+    problems = []
+    if seen is not None and not seen:
+        problems.append(f"The oracle sees no task done in frames {start}-{end}: move the window to where a task "
+                        "finishes (the timeline's task ends), or save anyway if the text describes motion only.")
+    elif seen and judged is not None and judged.task not in seen:
+        problems.append(f"The oracle sees {' and '.join(seen)} done in frames {start}-{end}, but the instruction reads "
+                        f"as {judged.describe()}: reword it, or move the window.")
+    key = clean_instruction(text).lower()
+    for other in others:
+        if other.text.lower() != key and overlap_share(window, (other.start_frame, other.end_frame)) > MOSTLY:
+            problems.append(f"Window #{other.id} ({other.start_frame}-{other.end_frame}) covers mostly the same "
+                            f"frames with another instruction, “{other.text}”: update that one instead, or save "
+                            "anyway to keep both.")
+    return problems
+
+
 def _file_key(path: Path) -> tuple:
     try:
         stat = path.stat()
@@ -59,14 +95,17 @@ def _file_key(path: Path) -> tuple:
 class RecordingsController:
     """The list of recordings, the one open for browsing, its frames, labels and annotations."""
 
-    def __init__(self, recordings_dir: Path, store: AnnotationStore) -> None:
+    def __init__(self, recordings_dir: Path, store: AnnotationStore, judge: TaskJudge | None = None) -> None:
         self.recordings_dir = recordings_dir
         self.store = store
+        self.judge = judge or TaskJudge()  # its sentence encoder loads on the first free-text check
         self._probe = PlayTableEnv(SimConfig(render=False))  # judges recorded states, never the live env
+        self.scene_problem: str | None = None  # why the open recording's states do not fit this scene
         self._lock = threading.RLock()
         self._open: Recording | None = None
         self._open_frames: list[Frame] | None = None
         self._open_labels: dict[int, FrameLabel] | None = None
+        self._labels_revision: tuple = ()  # the store's revision the labels were extracted at
         self._verified: dict[str, tuple[tuple, RecordingSummary]] = {}  # path -> (size, mtime), full check
 
     def close(self) -> None:
@@ -121,6 +160,10 @@ class RecordingsController:
             if self._open is not None:
                 self._open.close()
             self._open, self._open_frames, self._open_labels = recording, None, None
+            self.scene_problem = None
+            if len(recording):
+                self.scene_problem = scene_version_problem(self.frame(0, images=False)["state"].size,
+                                                           self._probe.get_state().size)
         self.store.register_recording(recording.recording_id, path, len(recording), recording.control_hz)
         return recording
 
@@ -146,9 +189,8 @@ class RecordingsController:
             except (RecordingError, OSError) as exc:
                 raise UserError(f"cannot read frame {index}: {exc}") from None
 
-    def suggest(self, start: int, end: int) -> tuple[str | None, str]:
-        """The oracle's task for a window (judged from the recorded states) and a paraphrase for it."""
-        from hulc2_app.tasks.catalog import get_task
+    def window_tasks(self, start: int, end: int) -> list[str]:
+        """The tasks the oracle sees done between a window's first and last frame (from the recorded states)."""
         from hulc2_app.tasks.oracle import detect
         from hulc2_app.tasks.symbolic import snapshot
 
@@ -156,22 +198,47 @@ class RecordingsController:
             n = len(self.opened)
             if not 0 <= start < end < n:
                 raise UserError(f"window {start}..{end} is outside the recording (0..{n - 1})")
+            if self.scene_problem:
+                raise UserError(self.scene_problem)
             self._probe.set_state(self.frame(start, images=False)["state"])
             before = snapshot(self._probe)
             self._probe.set_state(self.frame(end, images=False)["state"])
-            done = detect(before, snapshot(self._probe))
+            return list(detect(before, snapshot(self._probe)))
+
+    def suggest(self, start: int, end: int) -> tuple[str | None, str]:
+        """The oracle's task for a window (judged from the recorded states) and a paraphrase for it."""
+        from hulc2_app.tasks.catalog import get_task
+
+        done = self.window_tasks(start, end)
         if not done:
             return None, ""
         task = get_task(done[0])
         return task.name, task.train[0]
+
+    def check_annotation(self, start: int, end: int, text: str) -> list[str]:
+        """What contradicts saving this annotation (empty: nothing known); text the store would refuse is left to
+        save_annotation to explain. The judge runs only when the oracle saw a task, so the common case is fast."""
+        try:
+            text = clean_instruction(text)
+        except ValueError:
+            return []
+        seen = None if self.scene_problem else self.window_tasks(int(start), int(end))
+        try:
+            judged = self.judge.judge(text) if seen else None
+        except UserError:  # no sentence encoder here: the other checks still run, saving is not blocked
+            judged = None
+        return contradictions((int(start), int(end)), text, seen, judged, self.annotations())
 
     def frame_labels(self) -> dict[int, FrameLabel]:
         """Affordance labels of the open recording's annotated frames, by frame."""
         from hulc2_app.annotate.labels import extract_recording
 
         with self._lock:
-            if self._open_labels is not None:
+            revision = self.store.revision()  # labels live inside annotated windows, which anyone may change
+            if self._open_labels is not None and self._labels_revision == revision:
                 return self._open_labels
+            if self.scene_problem:
+                return {}
             recording = self.opened
             if self._open_frames is None:  # read once per opened recording: long ones take seconds
                 self._open_frames = list(recording.iter_frames(images=False))
@@ -179,19 +246,17 @@ class RecordingsController:
             self._open_labels = {
                 f: FrameLabel(labels.static_uv[i], labels.gripper_uv[i], float(labels.static_depth[i]), labels.world[i])
                 for i, f in enumerate(labels.frame)}
+            self._labels_revision = revision
             return self._open_labels
 
     # ---------------------------------------------------------------- annotations
     def save_annotation(self, start: int, end: int, text: str, task: str | None = None) -> Window:
-        self._open_labels = None  # labels live inside annotated windows
         return self.store.add(self.opened.recording_id, int(start), int(end), text, task=task or None)
 
     def update_annotation(self, window_id: int, start: int, end: int, text: str) -> Window:
-        self._open_labels = None
         return self.store.update(int(window_id), start_frame=int(start), end_frame=int(end), text=text)
 
     def delete_annotation(self, window_id: int) -> None:
-        self._open_labels = None
         self.store.delete(int(window_id))
 
     def annotation(self, window_id: int) -> Window:

@@ -1,10 +1,15 @@
 """The 3D view: mjviser's ViserMujocoScene with the full meshes, plus lamp overlays.
 
-The browser draws the scene itself; the server only streams body poses (15 Hz) and lamp colours.
+The browser draws the scene itself; the server only streams body poses (15 Hz) and lamp colours. It shows the live
+env, or a recorded scene under review (a viewer copy of the model's data, ui/replay.py): while a review is on, the
+live updates leave the view alone.
 """
 
 from __future__ import annotations
 
+import threading
+
+import mujoco
 import numpy as np
 import viser
 from mjviser import ViserMujocoScene
@@ -40,12 +45,34 @@ class SceneView:
             self._lamps[color] = server.scene.add_icosphere(
                 f"/lamps/{color}", radius=0.022, color=_LAMP_OFF[color], position=tuple(pos))
         self._lights: dict[str, bool] = {}
+        self._lock = threading.Lock()  # the sim thread's live updates against a review's frames
+        self._reviewing = False
         self.update(env)
 
+    @property
+    def reviewing(self) -> bool:
+        """Whether the view shows a recorded scene instead of the live env."""
+        return self._reviewing
+
     def update(self, env: PlayTableEnv) -> None:
-        """Push the current poses (call from the sim thread)."""
-        self.scene.update_from_mjdata(env.data)
-        lights = env.lights()
+        """Push the live env's poses (call from the sim thread); nothing while a recorded scene is shown."""
+        with self._lock:
+            if not self._reviewing:
+                self._push(env.data, env.lights())
+
+    def show_recorded(self, data: mujoco.MjData, lights: dict[str, bool]) -> None:
+        """Show another MjData of the same model (a recorded state) until show_live()."""
+        with self._lock:
+            self._reviewing = True
+            self._push(data, lights)
+
+    def show_live(self) -> None:
+        """Back to the live env, from its next step on."""
+        with self._lock:
+            self._reviewing = False
+
+    def _push(self, data: mujoco.MjData, lights: dict[str, bool]) -> None:
+        self.scene.update_from_mjdata(data)
         if lights != self._lights:
             for color, on in lights.items():
                 self._lamps[color].color = _LAMP_COLORS[color] if on else _LAMP_OFF[color]

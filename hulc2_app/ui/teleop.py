@@ -17,12 +17,14 @@ from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
 from hulc2_app.sim.observation import Observation
-from hulc2_app.sim.rotations import mat_to_quat, quat_to_mat, top_down, yaw_of
+from hulc2_app.sim.rotations import mat_to_quat, quat_to_mat, rotvec_to_mat, top_down, yaw_of
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.sim_loop import SimLoop
 
 SLOW_RATE_HZ = 14.0  # below this while recording, the status line warns
 SLOW_WARMUP_STEPS = 45  # the rate is measured over ~3 s of steps
+# A keyboard nudge of the teleop goal per key press: (metres, degrees of yaw), by speed.
+NUDGE_STEPS = {"fine": (0.005, 2.0), "normal": (0.02, 5.0), "fast": (0.05, 15.0)}
 
 
 class TeleopController:
@@ -61,6 +63,21 @@ class TeleopController:
     def goal_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The teleop goal (position, wxyz): where the gizmo should be shown."""
         return self.loop.goal_pos.copy(), mat_to_quat(self.loop.goal_rot)
+
+    def nudge(self, offset, yaw_degrees: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Move the teleop goal by offset (metres, world axes) and turn it about the vertical by yaw_degrees;
+        returns the new goal (position, wxyz), kept in the workspace. An acting agent stops and the nudge
+        starts from where the arm is, as a gizmo move does."""
+        offset = np.asarray(offset, dtype=float)
+
+        def apply(env: PlayTableEnv) -> None:
+            if self.loop.source_name != "teleop":
+                self.loop.sync_goal_to_target()
+            turn = rotvec_to_mat(np.array([0.0, 0.0, np.radians(yaw_degrees)]))
+            self.set_target(self.loop.goal_pos + offset, mat_to_quat(turn @ self.loop.goal_rot))
+
+        self.loop.call(apply)
+        return self.loop.call(lambda env: self.goal_pose())  # after set_target's own command
 
     def set_gripper(self, open_: bool) -> None:
         self.loop.gripper = 1.0 if open_ else -1.0

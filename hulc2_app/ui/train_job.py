@@ -44,6 +44,11 @@ class Metric:
     def show(self, event: dict) -> str:
         return f"{self.label} {event[self.key] * self.scale:.1f} {self.unit}"
 
+    @property
+    def heading(self) -> str:
+        """The figure's name with its unit, as a table's column says it."""
+        return f"{self.label} ({self.unit})" if self.unit else self.label
+
 
 @dataclass(frozen=True)
 class ModelKind:
@@ -53,6 +58,8 @@ class ModelKind:
     configs: tuple[type, ...]  # the config dataclasses whose settings the command takes
     build: Callable[[Mapping[str, Any]], Any]  # settings by field name -> the checked config (ConfigError)
     metrics: tuple[Metric, ...]  # what its evaluations report, shown in the log and the plot
+    # what the runs table compares runs by: the metrics and what else a kept evaluation holds
+    figures: tuple[Metric, ...]
     # the eval events' count their curves are drawn against: the affordance model validates after an epoch, the
     # policy every few hundred steps (several times an epoch)
     axis: str = "epoch"
@@ -71,13 +78,15 @@ class ModelKind:
         return f"{self.at(event)}: train loss {event['train_loss']:.3f}, validation {figures} ({event['elapsed_s']:.0f} s)"
 
 
+_PIXEL, _DEPTH = Metric("val_pixel_error", "pixel error", "px"), Metric("val_depth_error_m", "depth error", "cm", 100.0)
+_NLL, _GRIPPER = Metric("val_nll", "action NLL", "nats"), Metric("val_gripper_accuracy", "gripper accuracy", "%", 100.0)
 KINDS = {
-    "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config,
-                            (Metric("val_pixel_error", "pixel error", "px"),
-                             Metric("val_depth_error_m", "depth error", "cm", 100.0))),
-    "policy": ModelKind("policy", (PolicyTrainConfig, PolicyConfig), policy_configs,
-                        (Metric("val_nll", "action NLL", "nats"),
-                         Metric("val_gripper_accuracy", "gripper accuracy", "%", 100.0)), axis="step"),
+    # score: the selection score the kept checkpoint was chosen by (each error over its target, summed)
+    "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config, (_PIXEL, _DEPTH),
+                            (_PIXEL, _DEPTH, Metric("score", "score", ""))),
+    # arm error: mean |action - the mixture's mean| over the arm's relative action dimensions (in [-1, 1])
+    "policy": ModelKind("policy", (PolicyTrainConfig, PolicyConfig), policy_configs, (_NLL, _GRIPPER),
+                        (_NLL, _GRIPPER, Metric("val_arm_error", "arm error", "")), axis="step"),
 }
 
 

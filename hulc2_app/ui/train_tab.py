@@ -1,8 +1,12 @@
-"""Train tab: launch training on the recordings, follow it live, pick the checkpoint in use.
+"""Train tab: get the data ready, launch training on the recordings, follow it live, pick the checkpoint in use.
 
-The Model dropdown picks the kind (train_job.KINDS); the form is made from that kind's settings (its config
-dataclasses' fields, the same ones `hulc2-app train <kind>` takes as flags) and the runs list shows that kind's
-runs. The curves and the status follow the job, whatever kind the dropdown shows meanwhile.
+The Data folder shows what the recordings folder holds for training (data_panel.py), refreshed whenever the
+store, the labels file or the folder changes (the data watch, about once a second), and runs auto-annotation
+and label extraction in the background with their progress (data_jobs.py). The Model dropdown picks the kind
+(train_job.KINDS); the form is made from that kind's settings (its config dataclasses' fields, the same ones
+`hulc2-app train <kind>` takes as flags) and the runs table compares that kind's runs by their kept validation
+figures, saying which is active and why. The curves and the status follow the job, whatever kind the dropdown
+shows meanwhile.
 """
 
 from __future__ import annotations
@@ -11,17 +15,22 @@ import dataclasses
 import html
 import threading
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
+from hulc2_app.config import DATA
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.training.run_folder import Run
 from hulc2_app.training.settings import FormItem
+from hulc2_app.ui.data_jobs import DataJob
+from hulc2_app.ui.data_panel import DataFacts, data_markdown
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.train_job import KINDS, ModelKind, TrainingJob
-from hulc2_app.wording import plural
+from hulc2_app.wording import figure, plural
 
 FIRST_KIND = "affordance"  # the form a new page starts with: the model the policy's static encoder comes from
 USE = {"affordance": "Use for predictions", "policy": "Use for the agent"}  # what each kind's active run is for
@@ -68,6 +77,32 @@ def log_html(lines: Sequence[str]) -> str:
     return f'<pre style="{LOG_STYLE}">{html.escape(chr(10).join(lines))}</pre>' if lines else ""
 
 
+def runs_markdown(kind: ModelKind, runs: Sequence[Run], active: Run | None, reason: str | None) -> str:
+    """A kind's runs side by side: their kept validation figures, how many validations they had, which one is
+    active and why, and why a broken one cannot be used."""
+    if not runs:
+        return f"No {kind.name} runs yet in `models/`."
+    figures = kind.figures
+    lines = ["| run | " + " | ".join(m.heading for m in figures) + " | kept / validations | |",
+             "|---" + "|---:" * (len(figures) + 1) + "|---|"]
+    for r in runs[:12]:
+        values = " | ".join(figure(r.best[m.key] * m.scale) if r.best and m.key in r.best else "-" for m in figures)
+        kept = f"{kind.at(r.best)} / {len(r.history)}" if r.best and kind.axis in r.best else "-"
+        if active is not None and r.name == active.name:
+            mark = f"**active** ({reason})"
+        elif not r.usable:
+            mark = f"unusable: {r.problem}"
+        else:
+            mark = ""
+        lines.append(f"| {r.name} | {values} | {kept} | {_cell(mark)} |")
+    return "\n".join(lines)
+
+
+def _cell(text: str) -> str:
+    """Text that stays in its table cell (a problem's message may hold pipes or line breaks)."""
+    return " ".join(text.split()).replace("|", "\\|")
+
+
 def add_form_field(server: viser.ViserServer, item: FormItem) -> Any:
     """The GUI handle for one setting: a dropdown of its choices, else a slider or a number box."""
     form = item.form
@@ -78,6 +113,16 @@ def add_form_field(server: viser.ViserServer, item: FormItem) -> Any:
         return server.gui.add_slider(form.label, min=form.low, max=form.high, step=form.step,
                                      initial_value=item.initial)
     return server.gui.add_number(form.label, initial_value=item.initial, min=form.low, max=form.high, step=form.step)
+
+
+def _outcome(job: DataJob) -> str:
+    """What a finished data job did, in a few words."""
+    result = job.result or {}
+    if "added" in result:  # an AutoReport
+        return (f"{plural(result['added'], 'window')} added over {plural(result['recordings'], 'recording')} "
+                f"({plural(result['candidates'], 'candidate')} judged)")
+    return (f"{plural(result.get('labelled_frames', 0), 'labelled frame')} in "
+            f"{plural(result.get('windows', 0), 'window')}, saved to `{Path(result.get('saved', '')).name}`")
 
 
 class TrainTab:
@@ -91,6 +136,22 @@ class TrainTab:
         self.items: list[FormItem] = []
         self.inputs: dict[str, Any] = {}  # the shown kind's GUI handles, by setting name
         self.data = server.gui.add_markdown("")
+        self._facts = DataFacts(models.recordings_dir, models.store)
+        self._data_lock = threading.Lock()  # the watch and the jobs' threads redraw the data panel
+        self._data_client: Any = None  # the browser that started the data job (its errors go there)
+        with server.gui.add_folder("Data"):
+            self.data_panel = server.gui.add_markdown("")
+            self.fraction = server.gui.add_number("Windows per frame", initial_value=DATA.annotate_fraction,
+                                                  min=0.001, max=1.0, step=0.001, hint="CALVIN annotates 1% (0.01)")
+            self.annotate_seed = server.gui.add_number("Annotation seed", initial_value=0, min=0, step=1)
+            self.annotate = server.gui.add_button("Auto-annotate")
+            self.annotate.on_click(lambda event: self._auto_annotate(event.client))
+            self.horizon = server.gui.add_number("Label horizon (frames)", initial_value=DATA.label_horizon, min=1,
+                                                 max=600, step=1, hint="frames labelled before an interaction (2 s)")
+            self.extract = server.gui.add_button("Extract labels")
+            self.extract.on_click(lambda event: self._extract_labels(event.client))
+            self.data_progress = server.gui.add_progress_bar(0.0, color="teal", visible=False)
+            self.data_status = server.gui.add_markdown("")
         with server.gui.add_folder("New run"):
             self.model = server.gui.add_dropdown("Model", options=tuple(KINDS), initial_value=self.kind.name)
             self.name = server.gui.add_text("Run name", initial_value="", hint="")
@@ -119,7 +180,10 @@ class TrainTab:
         self._listed: tuple[str, dict[str, str]] = (self.kind.name, {})  # (kind, run name by label) in the dropdown
         self.model.on_update(lambda _: self._choose_kind(KINDS[self.model.value]))
         models.job_listeners.append(self._on_job)
+        models.data.listeners.append(self._on_data)
+        models.data.watch(models.folder_times, self.refresh_runs)  # a run trained or chosen elsewhere shows too
         self.refresh_runs()
+        self.refresh_data()
 
     def _show_form(self) -> None:
         """The shown kind's settings in the form (each at its default, or as last edited)."""
@@ -182,18 +246,57 @@ class TrainTab:
                 self.runs.value = active.label
             elif current in names:
                 self.runs.value = current
-        metrics = kind.metrics
-        lines = ["| run | " + " | ".join(f"{m.label} ({m.unit})" for m in metrics) + " | validations | |",
-                 "|---" * (len(metrics) + 3) + "|"]
-        for r in runs[:12]:
-            figures = " | ".join(f"{r.best[m.key] * m.scale:.1f}" if r.best and m.key in r.best else "-"
-                                 for m in metrics)
-            mark = "**active**" if active is not None and r.name == active.name else ("unusable" if not r.usable else "")
-            lines.append(f"| {r.name} | {figures} | {len(r.history)} | {mark} |")
-        self.table.content = "\n".join(lines) if runs else f"No {kind.name} runs yet in `models/`."
-        windows = len(self.models.store.windows())
-        self.data.content = (f"Data: `{self.models.recordings_dir}` · {plural(windows, 'annotated window')} · "
-                             f"runs go to `{self.models.models_dir}/`")
+        self.table.content = runs_markdown(kind, runs, active, self.models.active_reason(kind.name))
+
+    # ---------------------------------------------------------------- data
+    def refresh_data(self) -> None:
+        """The data line and panel from the folder, the store and the labels file as they are now."""
+        with self._data_lock:
+            summary = self._facts.summary()
+            self.data.content = (f"Data: `{self.models.recordings_dir}` · {plural(summary.windows, 'annotated window')}"
+                                 f" · runs go to `{self.models.models_dir}/`")
+            self.data_panel.content = data_markdown(summary)
+
+    def _auto_annotate(self, client) -> None:
+        self._start_data_job(client, lambda: self.models.data.auto_annotate(float(self.fraction.value),
+                                                                             int(self.annotate_seed.value)))
+
+    def _extract_labels(self, client) -> None:
+        self._start_data_job(client, lambda: self.models.data.extract_labels(int(self.horizon.value)))
+
+    def _start_data_job(self, client, start) -> None:
+        """Start a data job for a browser, whose errors then go to it (a refused start leaves the running job's)."""
+        previous, self._data_client = self._data_client, client  # before the start: a job may fail at once
+        try:
+            self._show_data_job(start())
+        except (Hulc2Error, TypeError, ValueError) as exc:  # TypeError, ValueError: a value the form cannot parse
+            self._data_client = previous
+            notify_error(client, exc)
+
+    def _on_data(self, job: DataJob | None) -> None:
+        """From the data watch (None: the data changed) and the data job's thread (its progress, its end)."""
+        if job is None:
+            self.refresh_data()
+            return
+        self._show_data_job(job)
+        if not job.running:
+            self.refresh_data()
+            if job.error is not None:
+                notify_error(self._data_client, job.error)
+
+    def _show_data_job(self, job: DataJob) -> None:
+        self.data_progress.visible = True
+        self.data_progress.value = 100.0 * job.progress
+        self.annotate.disabled = self.extract.disabled = job.running
+        if job.running:
+            line = f"**{job.name}** · {100 * job.progress:.0f}% · {job.text}"
+        elif job.error is not None:
+            line = f"**{job.name} failed:** {job.error}"
+        else:
+            line = f"**{job.name} finished** · {_outcome(job)}"
+        if job.skipped:
+            line += "\n\nSkipped (the rest went on): " + "; ".join(job.skipped)
+        self.data_status.content = line
 
     def _start(self, client) -> None:
         with self._lock:
