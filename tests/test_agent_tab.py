@@ -1,5 +1,6 @@
 """The Agent tab's server side on the live sim (real MuJoCo at 15 Hz, the demo checkpoints): instructions
-judged by a catalog task, agents acting instead of teleop and handing back, chains, verdicts, recordings."""
+judged by a catalog task, agents acting instead of teleop and handing back, chains, abstract instructions
+planned, edited and run in closed loop, verdicts, recordings."""
 
 import json
 import shutil
@@ -8,18 +9,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import wait_for
+from test_planner_llm import _chat, server  # noqa: F401 - server: the loopback language model
 
+from hulc2_app.agent.closed_loop import LoopConfig, PlanExecution, observe, seeded_scene
+from hulc2_app.agent.plan_parser import parse_plan
+from hulc2_app.agent.rollout import RolloutResult
+from hulc2_app.agent.skills_api import STOP, PlanError
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.language import MAX_INSTRUCTION
 from hulc2_app.record.reader import Recording
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
 from hulc2_app.tasks.start_states import sample_start
+from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 from hulc2_app.ui.agent import AgentController
-from hulc2_app.ui.agent_tab import chain_table, models_text, status_text
+from hulc2_app.ui.agent_tab import chain_table, models_text, plan_steps_table, plan_table, status_text
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.judge import TaskJudge
 from hulc2_app.ui.models import ModelsController
+from hulc2_app.ui.plan_run import EditedPlanner, backend_text, edited_plan, plan_text
 
 DEMOS = Path(__file__).parents[1] / "models"
 CHAIN_SEED = 1  # the expert's first two subtasks take ~70 steps (~5 s)
@@ -208,3 +216,138 @@ def test_bad_input_is_refused_with_a_message(app, tmp_path):
         bare.run("open the drawer")
     assert "could not be loaded" in bare.status()["load_error"] and not bare.running
     assert app.teleop.loop.source_name == "teleop"
+
+
+def _seeded(app, seed):
+    """The live scene reset to a seed's layout (as chains and `plan --seed` draw it), teleop holding the arm."""
+    loop = app.teleop.loop
+
+    def apply(env):
+        loop.obs = env.reset(scene=seeded_scene(seed))
+        loop.sync_goal_to_target()
+        loop.gripper = 1.0
+
+    loop.call(apply)
+
+
+def test_an_abstract_instruction_is_planned_edited_and_carried_out_subtask_by_subtask(app):
+    agent = app.agent
+    agent.set_kind("expert")
+    _seeded(app, 1)  # red and green lights on, drawer closed
+    plan = agent.plan("turn off all the lights")
+    assert [c.code for c in plan.calls] == ["push_button('red')", "push_button('green')"]
+    assert [(s.task, s.instruction) for s in plan.steps] == [("turn_off_red_light", "turn off the red light"),
+                                                           ("turn_off_green_light", "turn off the green light")]
+    # the user drops the green light and adds the drawer; the box is grounded as it would run
+    edited = "push_button('red')\nopen_drawer()  # and the drawer\n"
+    checked = agent.check_plan(edited)
+    assert [s.task for s in checked.steps] == ["turn_off_red_light", "open_drawer"]
+    assert "| 2 | `open_drawer()` | open_drawer | open the drawer |" in plan_steps_table(checked)
+    started = agent.run_plan(edited, record=True)
+    assert started.backend == "edited"
+    wait_for(lambda: (agent.status()["plan"] or {}).get("rows", [{}])[0].get("result") == "running",
+             what="the first subtask acting")
+    assert [r["result"] for r in agent.status()["plan"]["rows"]] == ["running", "pending"]
+    status = _finished(agent)
+    plan_status = status["plan"]
+    assert plan_status["done"] and plan_status["stopped"] is None and plan_status["replans"] == []
+    rows = plan_status["rows"]
+    assert [(r["task"], r["result"], r["retry"]) for r in rows] == [("turn_off_red_light", "success", 0),
+                                                                 ("open_drawer", "success", 0)]
+    assert all(0 < r["steps"] < status["budget"] for r in rows)
+    assert [a["success"] for a in plan_status["execution"]["attempts"]] == [True, True]
+    state = app.teleop.loop.call(observe)
+    assert state.drawer_open and not state.lights["red"] and state.lights["green"], "the edited plan, not the first"
+    table = plan_table(plan_status)
+    assert table.count("</span> success") == 2 and "done: every subtask succeeded" in table
+    assert app.teleop.loop.source_name == "teleop"
+
+    saved = Path(wait_for(lambda: agent.status()["recording"]["saved"], what="the saved recording"))
+    with Recording(saved) as rec:
+        tasks = [(e["kind"], e.get("task")) for e in rec.events() if e["kind"] in ("instruction", "task")]
+    assert tasks == [("instruction", "turn_off_red_light"), ("task", "turn_off_red_light"),
+                     ("instruction", "open_drawer"), ("task", "open_drawer")]
+
+
+def test_a_hostile_or_impossible_plan_is_refused_with_its_line_and_nothing_runs(app):
+    agent = app.agent
+    agent.set_kind("expert")
+    _seeded(app, 1)
+    agent.plan("turn off all the lights")
+    for text, message in (("push_button('red')\nimport os", r"line 2 of the plan, 'import os': imports are not allowed"),
+                          ("open_drawer().x", r"line 1 .*attribute access"),
+                          ("pick_and_place('gold_block', 'drawer')", r"line 1 .*unknown object 'gold_block'"),
+                          ("push_button('red')\n\nclose_drawer()\nplace('drawer')",
+                           r"line 4, place\('drawer'\) cannot run here: the hand must hold a block")):
+        with pytest.raises(PlanError, match=message):
+            agent.check_plan(text)
+        with pytest.raises(PlanError, match=message):
+            agent.run_plan(text)
+        assert not agent.running and app.teleop.loop.source_name == "teleop"
+    with pytest.raises(PlanError, match="does not understand 'juggle the blocks'"):
+        agent.plan("juggle the blocks")
+    with pytest.raises(UserError, match="nothing to do"):
+        agent.run_plan("close_drawer()")  # closed already: skipped
+
+
+def test_stop_ends_a_plan_between_or_during_its_subtasks(app):
+    agent = app.agent
+    agent.set_kind("expert")
+    _seeded(app, 3)  # all three lights on
+    plan = agent.plan("turn off all the lights")
+    assert len(plan.steps) == 3
+    agent.run_plan(plan_text(plan))
+    wait_for(lambda: [r["result"] for r in agent.status()["plan"]["rows"]][:2] == ["success", "running"],
+             timeout=30, what="the second subtask acting")
+    assert agent.stop()
+    status = _finished(agent, timeout=5)
+    assert [r["result"] for r in status["plan"]["rows"]] == ["success", "stopped"]
+    assert status["plan"]["stopped"] == "stopped: Stop was pressed" and not status["plan"]["done"]
+
+
+def test_an_edited_plan_is_replanned_from_its_own_calls():
+    """A failed subtask of an edited plan: retried, then replanned from that call on in the state now (not from
+    the planner's reading of the instruction, which the edit overrode)."""
+    state = symbolic_from_layout(seeded_scene(1))  # red and green lights on, drawer closed
+    calls = parse_plan("open_drawer()\npush_button('red')\npick_and_place('red_block', 'drawer')")
+    plan = edited_plan("tidy up", calls, state)
+    assert [(s.task, s.goal) for s in plan.steps] == [("open_drawer", 0), ("turn_off_red_light", 1),
+                                                     ("lift_red_block_table", 2), ("place_in_drawer", 2)]
+    execution = PlanExecution(EditedPlanner(calls), "tidy up", state, LoopConfig(max_retries=1), plan=plan)
+    verdicts = iter([True, False, False, True, True, True])
+    while (step := execution.next(state)) is not None:
+        success = next(verdicts)
+        if success:
+            state = apply_effects(state, get_task(step.task).effects)
+        execution.report(RolloutResult(step.task, step.instruction, success, 30, None if success else "budget"), state)
+    result = execution.result
+    assert result.done and [(a.task, a.retry, a.plan) for a in result.attempts] == [
+        ("open_drawer", 0, 0), ("turn_off_red_light", 0, 0), ("turn_off_red_light", 1, 0),
+        ("turn_off_red_light", 0, 1), ("lift_red_block_table", 0, 1), ("place_in_drawer", 0, 1)]
+    assert result.replans == [{"after": 3, "why": "push_button('red') (turn_off_red_light) failed: budget"}]
+    assert [c.code for c in result.plans[1].calls] == [c.code for c in calls[1:]] and result.plans[1].calls[0].line == 2
+    assert state.location["red"] == "drawer" and state.lights["green"], "the green light was not in the edited plan"
+
+
+def test_the_language_model_backend_is_shown_from_the_environment_without_its_key(monkeypatch):
+    monkeypatch.setenv("HULC2_LLM_BASE_URL", "http://127.0.0.1:9/v1")
+    monkeypatch.setenv("HULC2_LLM_MODEL", "tiny-planner")
+    monkeypatch.setenv("HULC2_LLM_API_KEY", "sk-very-secret")
+    shown = backend_text("openai")
+    assert "tiny-planner" in shown and "http://127.0.0.1:9/v1" in shown and "key set" in shown
+    assert "secret" not in shown
+    assert backend_text("offline") == "the built-in planner (no model needed)"
+
+
+def test_the_language_model_backend_plans_on_the_live_scene(app, server, monkeypatch):  # noqa: F811 - the fixture
+    monkeypatch.setenv("HULC2_LLM_BASE_URL", server.url)
+    monkeypatch.setenv("HULC2_LLM_API_KEY", "sk-very-secret")
+    _seeded(app, 1)  # red and green on
+    server.reply = lambda body: _chat("push_button('green')\nopen_drawer()\n" + STOP)
+    plan = app.agent.plan("make it dark and open the drawer", "openai")
+    assert plan.backend == "openai" and [s.task for s in plan.steps] == ["turn_off_green_light", "open_drawer"]
+    prompt = server.requests[-1][2]["messages"][-1]["content"]
+    assert "'red_light': 'on', 'green_light': 'on'" in prompt, "the state line is the live scene's"
+    server.reply = lambda body: _chat("import os\n" + STOP)
+    with pytest.raises(PlanError, match="line 1 of the plan, 'import os'"):
+        app.agent.plan("make it dark", "openai")

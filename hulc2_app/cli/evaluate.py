@@ -10,6 +10,7 @@ from pathlib import Path
 
 from hulc2_app.agent.protocol import CHECKPOINTS, KINDS
 from hulc2_app.cli.common import AddCommand, UsageError
+from hulc2_app.cli.plan import llm_arguments
 from hulc2_app.config import FOLDERS
 
 MAX_RESULT_BYTES = 200_000_000
@@ -32,8 +33,42 @@ def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | 
     return str(run.path)
 
 
+def agent_checkpoints(kind: str, args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """(affordance, policy) for the agent kind from --affordance/--policy, else the active ones in --models."""
+    return (_checkpoint(kind, "affordance", args.affordance, args.models),
+            _checkpoint(kind, "policy", args.policy, args.models))
+
+
+def _abstract(args: argparse.Namespace) -> dict:
+    """`eval --abstract FILE`: each agent on the abstract instructions, planned and run in closed loop."""
+    from tqdm import tqdm
+
+    from hulc2_app.cli.plan import llm_config, loop_config
+    from hulc2_app.evaluate.abstract import read_cases, run_abstract
+
+    cases = read_cases(args.abstract)
+    loop = loop_config(args)
+    summaries = []
+    for kind in dict.fromkeys(args.agent):
+        with tqdm(total=len(cases), desc=f"abstract {kind}", unit="case", file=sys.stderr, disable=args.quiet) as bar:
+            summaries.append(run_abstract(cases, kind, *agent_checkpoints(kind, args), args.backend, llm_config(args),
+                                          loop, args.max_steps, progress=lambda _: bar.update()))
+    if args.json:
+        return {"abstract": summaries}
+    return {s["agent"]: {k: v for k, v in s.items() if k not in ("results", "agent")}
+            | {"per_case": [f"seed {r['seed']} {r['instruction']!r}: {r['in_row']} of {r['planned']} in a row, "
+                            f"{r['replans']} replans, end state "
+                            f"{'reached' if r['end_state'] else 'missed: ' + '; '.join(r['unmet'])}"
+                            + (f" ({r['stopped']})" if r["stopped"] and not r["end_state"] else "")
+                            for r in s["results"]]}
+            for s in summaries}
+
+
 def _eval(args: argparse.Namespace) -> dict | None:
     from tqdm import tqdm
+
+    if args.abstract:
+        return _abstract(args)
 
     from hulc2_app.evaluate.benchmark import BenchmarkSpec, run_benchmark
     from hulc2_app.evaluate.paraphrases import read_paraphrases
@@ -44,9 +79,7 @@ def _eval(args: argparse.Namespace) -> dict | None:
     paraphrases = read_paraphrases(args.paraphrases) if args.paraphrases else {}
     summaries = []
     for kind in dict.fromkeys(args.agent):  # each kind once, in the order given, on the same chains
-        spec = BenchmarkSpec(kind, _checkpoint(kind, "affordance", args.affordance, args.models),
-                             _checkpoint(kind, "policy", args.policy, args.models), args.seed, args.max_steps,
-                             paraphrases, args.record)
+        spec = BenchmarkSpec(kind, *agent_checkpoints(kind, args), args.seed, args.max_steps, paraphrases, args.record)
         with tqdm(total=args.chains, desc=f"eval {kind}", unit="chain", file=sys.stderr, disable=args.quiet) as bar:
             summaries.append(run_benchmark(spec, args.chains, args.workers, progress=lambda _: bar.update()))
     files = write_report(summaries, args.report) if args.report else []
@@ -116,6 +149,10 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--record", help="folder: each chain written as a recording (opens in the Recordings tab)")
     p.add_argument("--report", help="write the chart and tables to this .html or .md file")
     p.add_argument("--why", action="store_true", help="print each chain's failure and its cause")
+    p.add_argument("--abstract", metavar="FILE", help="instead of chains: a JSON list of abstract instructions "
+                                                      "(instruction, seed, expected end state), each planned and run in "
+                                                      "closed loop: plans that parse, subgoals in a row, end states reached")
+    llm_arguments(p)
     p = add("report", "put saved `eval --json` results side by side in one .html or .md report", _report)
     p.add_argument("results", nargs="+", help="files written from `eval --json`")
     p.add_argument("--out", required=True, help="the report: .html or .md")

@@ -98,20 +98,24 @@ def instruction_for(task: Task, held_out: bool = False) -> str:
     return task.eval[0] if held_out else task.train[0]
 
 
+def default_attempt(env: PlayTableEnv, agent: Agent | None = None, max_steps: int = SUBTASK_STEPS,
+                    held_out: bool = False) -> Attempt:
+    """How a subtask is tried unless told otherwise (chains, plans): the agent (the scripted expert unless
+    given) rolled out from the current state with the task's catalog paraphrase for max_steps."""
+    actor = ExpertAgent(env) if agent is None else agent
+    return lambda task: rollout(env, actor, task, instruction_for(task, held_out), max_steps)
+
+
 def run_chain(env: PlayTableEnv, chain: Chain, agent: Agent | None = None, max_steps: int = SUBTASK_STEPS,
               held_out: bool = False, attempt: Attempt | None = None) -> ChainResult:
     """Reset to the chain's layout and try its subtasks in turn until one fails. attempt(task) tries one
     (the benchmark's: its own wording, recording and diagnosis); by default the agent (the scripted expert
     unless given) is rolled out with the catalog paraphrase for max_steps."""
-    actor = ExpertAgent(env) if agent is None else agent
-
-    def by_default(task: Task) -> RolloutResult:
-        return rollout(env, actor, task, instruction_for(task, held_out), max_steps)
-
+    attempt = attempt or default_attempt(env, agent, max_steps, held_out)
     env.reset(scene=chain.scene)
     runs: list[RolloutResult] = []
     for name in chain.tasks:
-        run = (attempt or by_default)(get_task(name))
+        run = attempt(get_task(name))
         runs.append(run)
         if not run.success:
             break

@@ -7,7 +7,8 @@ per kind and checkpoint. The run itself lives in the sim thread: SimLoop.run_age
 tick, and a sim listener counts its steps, feeds the optional recording and ends each subtask (a chain's
 next one starts after a success). The oracle judges a catalog task, so a free-text instruction is judged by
 one: its own task for a catalog wording, else the task of the nearest catalog wording, always shown and
-overridable.
+overridable. An abstract instruction is planned instead (ui/plan_run.py): its subtasks, which the user may
+edit, run in closed loop, the next one decided after each verdict outside the sim thread.
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.agent.closed_loop import LoopConfig, observe
 from hulc2_app.agent.hulc2 import agent_factory
+from hulc2_app.agent.planner import Plan
 from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, Agent, AgentFactory
 from hulc2_app.agent.recording import AgentRecording
 from hulc2_app.agent.rollout import RolloutResult
@@ -36,6 +39,7 @@ from hulc2_app.training.run_folder import WEIGHTS, Run
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.judge import Judgement, TaskJudge
 from hulc2_app.ui.models import ModelsController
+from hulc2_app.ui.plan_run import Planned, PlanRun, parse_edited
 from hulc2_app.ui.teleop import TeleopController
 from hulc2_app.wording import plural
 
@@ -97,6 +101,7 @@ class _Run:
     recording: AgentRecording | None = None
     saved: Path | None = None
     failure: str | None = None  # why the recording stopped
+    plan: PlanRun | None = None  # a plan's closed loop: it decides each next subtask
 
     @property
     def current(self) -> Subtask:
@@ -144,6 +149,7 @@ class AgentController:
         self._load_lock = threading.Lock()
         self._run: _Run | None = None
         self._ticket: object | None = None  # the latest run asked for (a stop while it loads cancels it)
+        self.planned: Planned | None = None  # the latest plan made (the tab's plan box shows its calls)
         self.loop.add_listener(self._on_step)
 
     def close(self) -> None:
@@ -254,20 +260,59 @@ class AgentController:
             return False
         run.stop_asked = True
         self.loop.stop_agent().result(timeout=10)
+        if run.plan is not None:  # between two subtasks no agent acts: the run ends here
+            self.loop.call(lambda env: None if run.over or not run.current.ended else self._end_run(run))
         return True
 
-    def _start(self, subtasks: list[tuple[str, str, Judgement]], record: bool, scene=None, seed: int | None = None) -> None:
+    # ---------------------------------------------------------------- plans
+    def plan(self, instruction: str, backend: str = "offline") -> Plan:
+        """Plan an abstract instruction on the scene as it is now (the planner runs in the caller's thread: a
+        language model may take seconds); PlanError with the planner's message."""
+        try:
+            text = clean_instruction(instruction)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        self.planned = Planned.make(text, backend, self.loop.call(observe))
+        return self.planned.plan
+
+    def check_plan(self, text: str) -> Plan:
+        """The plan box's calls grounded in the scene now, as they would run; PlanError quoting the line."""
+        return parse_edited(self._planned().instruction, text, self.loop.call(observe))
+
+    def run_plan(self, text: str, record: bool = False, config: LoopConfig | None = None) -> Plan:
+        """Carry out the plan box's calls (the latest plan, maybe edited) in closed loop with the chosen agent,
+        within the loop's bounds; returns the plan it starts with. Nothing runs when a line is refused (PlanError
+        quoting it)."""
+        planned = self._planned()
+        state = self.loop.call(observe)
+        execution = planned.execution(text, state, config)
+        step = execution.next(state)
+        if step is None:
+            raise UserError(execution.result.stopped or "nothing to do: what the plan asks holds already")
+        self._start([(step.task, step.instruction, Judgement(step.task, "plan"))], record,
+                    plan=PlanRun(planned, execution))
+        return execution.plan
+
+    def _planned(self) -> Planned:
+        if self.planned is None:
+            raise UserError("press Plan it first: the plan is made from the instruction on the scene as it is")
+        return self.planned
+
+    def _start(self, subtasks: list[tuple[str, str, Judgement]], record: bool, scene=None, seed: int | None = None,
+               plan: PlanRun | None = None) -> None:
         ticket = self._ticket = object()
         kind = self.kind
         make = self._factory(kind)  # seconds the first time; a Stop meanwhile cancels the run
         if self._ticket is not ticket:
             return
+        if plan is not None:
+            plan.make = make
         env = self.loop.env
         base = seed or 0
         # made here, not in the sim thread: building a policy agent reads its checkpoint (and nothing of MjData)
         run = _Run(kind, self.max_steps or MAX_STEPS,
                    [Subtask(task, text, judged, make(env, base + i)) for i, (task, text, judged) in enumerate(subtasks)],
-                   record, seed)
+                   record, seed, plan=plan)
 
         def begin(env: PlayTableEnv) -> None:
             if scene is not None:
@@ -346,14 +391,38 @@ class AgentController:
         sub.ended = True
         if run.recording is not None and sub.recorded:
             self._recording(run, lambda: run.recording.end(sub.result))
-        if sub.result.success and run.index + 1 < len(run.subtasks) and not run.stop_asked:
+        if run.plan is not None and not run.stop_asked and sub.result.reason != "stopped":
+            state = observe(self.loop.env)  # the verdict's state, read before teleop steps again
+            threading.Thread(target=self._plan_next, args=(run, sub, state), name="agent-plan", daemon=True).start()
+        elif sub.result.success and run.index + 1 < len(run.subtasks) and not run.stop_asked:
             run.index += 1
             self._begin_subtask(run)
         else:
             self._end_run(run)
 
+    def _plan_next(self, run: _Run, sub: Subtask, state) -> None:
+        """A plan's loop decides on the verdict (retry, go on, replan) outside the sim thread; the next subtask
+        begins in it, unless the run was stopped meanwhile."""
+        after = run.plan.after(sub.result, state, self.loop.env, len(run.subtasks))
+        following = None if after is None else Subtask(after[0].task, after[0].instruction,
+                                                       Judgement(after[0].task, "plan"), after[1])
+
+        def begin(env: PlayTableEnv) -> None:
+            if run.over:
+                return
+            if following is None or run.stop_asked or self._run is not run:  # over, stopped, or another run began
+                self._end_run(run)
+                return
+            run.subtasks.append(following)
+            run.index = len(run.subtasks) - 1
+            self._begin_subtask(run)
+
+        self.loop.post(begin)
+
     def _end_run(self, run: _Run) -> None:
         run.over = True
+        if run.plan is not None:
+            run.plan.ended(run.current.result, run.stop_asked)
         if run.recording is not None:
             recording, run.recording = run.recording, None
             try:
@@ -391,7 +460,7 @@ class AgentController:
         status = {"kind": self.kind, "run_kind": None, "models": models, "loading": self.loading, "load_error": self.load_error(),
                   "running": self.running, "instruction": None, "judged": None, "phase": None, "steps": 0,
                   "budget": self.max_steps or MAX_STEPS, "approach_steps": 0, "prediction": None,
-                  "verdict": None, "chain": [], "seed": None, "completed": 0,
+                  "verdict": None, "chain": [], "seed": None, "completed": 0, "plan": None,
                   "recording": {"saved": None, "failure": None, "frames": None}}
         run = self._run
         if run is None:
@@ -409,6 +478,7 @@ class AgentController:
             seed=run.seed, completed=next((i for i, s in enumerate(run.subtasks) if not (s.result and s.result.success)),
                                           len(run.subtasks)),
             chain=[_row(s, i == run.index and acting) for i, s in enumerate(run.subtasks)] if run.seed is not None else [],
+            plan=run.plan.status(run.subtasks, acting, run.over) if run.plan is not None else None,
             recording={"saved": str(run.saved) if run.saved else None, "failure": run.failure,
                        "frames": run.recording.frames if run.recording is not None else None})
         return status

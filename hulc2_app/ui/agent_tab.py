@@ -2,8 +2,10 @@
 
 While it acts: the static camera with the heatmap of its affordance prediction and the argmax (cyan), the
 predicted point and the approach's target in the 3D view, its phase and steps against the budget, the
-oracle's verdict the moment it holds, and a row per subtask of a chain. Stop, or moving the gizmo, gives
-the arm back to teleop. The tab refreshes from a sim listener a few times a second, drawing in its own
+oracle's verdict the moment it holds, and a row per subtask of a chain. An abstract instruction ("turn off
+all the lights") is planned first: its skill calls in an editable box with the subtask each becomes, then
+run in closed loop with a row per attempt (verdict, steps, retries) and the replans with why. Stop, or
+moving the gizmo, gives the arm back to teleop. The tab refreshes from a sim listener a few times a second, drawing in its own
 thread, so the sim keeps its 15 Hz.
 """
 
@@ -15,14 +17,19 @@ import threading
 import numpy as np
 import viser
 
+from hulc2_app.agent.closed_loop import LoopConfig
+from hulc2_app.agent.planner import BACKENDS, Plan
 from hulc2_app.agent.protocol import KINDS
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
 from hulc2_app.tasks.catalog import CATALOG
+from hulc2_app.training.settings import form_items
 from hulc2_app.ui.agent import AgentController
 from hulc2_app.ui.errors import notify_error
 from hulc2_app.ui.images import BLUE, GREEN, GREY, ORANGE, PREDICTION_COLOR, RED, dot, heat_overlay, mark
+from hulc2_app.ui.plan_run import backend_text, plan_text
 from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.ui.train_tab import add_form_field
 from hulc2_app.wording import plural, plus_minus
 
 SUGGEST = "(a catalog wording)"
@@ -90,6 +97,41 @@ def chain_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plan_steps_table(plan: Plan) -> str:
+    """The plan box's calls as they would run from the scene now: each call's catalog subtask and wording."""
+    if not plan.steps:
+        return "nothing to do: " + ("; ".join(plan.skipped) + " already" if plan.skipped else "no calls")
+    lines = ["| # | call | subtask | instruction |", "|---|---|---|---|"]
+    lines += [f"| {i} | `{s.call}` | {s.task} | {s.instruction} |" for i, s in enumerate(plan.steps, 1)]
+    if plan.skipped:
+        lines.append(f"\nskipped (holds already): {', '.join(f'`{c}`' for c in plan.skipped)}")
+    return "\n".join(lines)
+
+
+def plan_table(plan: dict | None) -> str:
+    """A plan run's attempts as rows (instruction, verdict, steps, a retry's mark), the replans where they came,
+    and how it ended."""
+    if plan is None:
+        return ""
+    replans = {}
+    for replan in plan["replans"]:
+        replans.setdefault(replan["after"], []).append(replan["why"])
+    lines = [f"plan for **{plan['instruction']}** ({'edited' if plan['edited'] else plan['backend']})", "",
+             "| # | call | instruction | result | steps |", "|---|---|---|---|---|"]
+    for i, row in enumerate(plan["rows"]):
+        lines += [f"| ↻ | replanned | {why} | | |" for why in replans.get(i, [])]
+        steps = f"{row['steps']}" + (f" (+{row['approach_steps']})" if row["approach_steps"] else "")
+        mark = f" (retry {row['retry']})" if row["retry"] else ""
+        lines.append(f"| {i + 1} | `{row['call']}` | {row['instruction']}{mark} | "
+                     f"{RESULTS.get(row['result'], row['result'])} | {steps} |")
+    lines += [f"| ↻ | replanned | {why} | | |" for why in replans.get(len(plan["rows"]), [])]
+    if plan["done"]:
+        lines += ["", f"{dot(GREEN)} **done: every subtask succeeded**"]
+    elif plan["stopped"]:
+        lines += ["", f"{dot(RED)} **{plan['stopped']}**"]
+    return "\n".join(lines)
+
+
 def overlay(rgb: np.ndarray, prediction, target) -> np.ndarray:
     """The static image with the prediction's heatmap, its argmax (cyan) and the projected TCP the agent started
     from (white): how far the approach has to go."""
@@ -120,9 +162,23 @@ class AgentTab:
             self.seed = server.gui.add_number("Chain seed", initial_value=0, step=1)
             chain = server.gui.add_button("Run a chain")
             chain.on_click(lambda event: self._run_chain(event.client))
+        with server.gui.add_folder("Plan"):
+            self.backend = server.gui.add_dropdown("Planner", options=BACKENDS, initial_value="offline")
+            self.backend.on_update(lambda event: self._show_backend())
+            self.backend_info = server.gui.add_markdown(backend_text("offline"))
+            plan = server.gui.add_button("Plan it")
+            plan.on_click(lambda event: self._later(self._plan, event.client))
+            self.plan_box = server.gui.add_text("Skill calls", initial_value="", multiline=True,
+                                                hint="one skill call a line; edit, then Run plan")
+            self.plan_box.on_update(lambda event: self._later(self._check_plan, None))
+            self.plan_steps = server.gui.add_markdown("")
+            self.loop_fields = {item: add_form_field(server, item) for item in form_items(LoopConfig)}
+            run_plan = server.gui.add_button("Run plan", color="green")
+            run_plan.on_click(lambda event: self._later(self._run_plan, event.client))
         self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
         self.status = server.gui.add_markdown("")
         self.chain = server.gui.add_markdown("")
+        self.plan = server.gui.add_markdown("")
         self.marker = server.scene.add_icosphere("/agent/prediction", radius=0.015, color=PREDICTION_COLOR,
                                                  visible=False)
         self.target_marker = server.scene.add_icosphere("/agent/target", radius=0.008, color=TARGET_COLOR,
@@ -169,7 +225,8 @@ class AgentTab:
                 return  # typed on since
             try:
                 judged = self.controller.judge.judge(clean_instruction(text), task)
-                self.judged.content = f"judged by the oracle as: **{judged.describe()}**"
+                self.judged.content = f"judged by the oracle as: **{judged.describe()}**" + (
+                    " · more than one task? **Plan it** (below) into subtasks" if judged.how == "nearest" else "")
             except (Hulc2Error, ValueError) as exc:
                 self.judged.content = f"cannot judge this instruction: {exc}"
             if load and not self.controller.running:
@@ -178,6 +235,45 @@ class AgentTab:
     def _run(self, client) -> None:
         try:
             self.controller.run(self.text.value, self._judge_task(), record=self.record.value)
+        except Hulc2Error as exc:
+            notify_error(client, exc)
+        self._wake.set()
+
+    def _show_backend(self) -> None:
+        try:
+            self.backend_info.content = backend_text(self.backend.value)
+        except Hulc2Error as exc:
+            self.backend_info.content = f"{dot(ORANGE)} {exc}"
+
+    def _later(self, work, client) -> None:
+        """Planning, checking and starting a plan off viser's thread (a language model may take seconds)."""
+        threading.Thread(target=work, args=(client,), name="agent-plan-ui", daemon=True).start()
+
+    def _plan(self, client) -> None:
+        try:
+            plan = self.controller.plan(self.text.value, self.backend.value)
+        except Hulc2Error as exc:
+            notify_error(client, exc)
+            return
+        self.plan_box.value = plan_text(plan)
+        self.plan_steps.content = plan_steps_table(plan)
+
+    def _check_plan(self, client) -> None:
+        text = self.plan_box.value
+        if self.controller.planned is None or not text.strip():
+            self.plan_steps.content = ""
+            return
+        try:
+            shown = plan_steps_table(self.controller.check_plan(text))
+        except Hulc2Error as exc:
+            shown = f"{dot(ORANGE)} {exc}"
+        if text == self.plan_box.value:  # not typed on since
+            self.plan_steps.content = shown
+
+    def _run_plan(self, client) -> None:
+        try:
+            config = LoopConfig(**{item.name: item.parse(field.value) for item, field in self.loop_fields.items()})
+            self.controller.run_plan(self.plan_box.value, record=self.record.value, config=config)
         except Hulc2Error as exc:
             notify_error(client, exc)
         self._wake.set()
@@ -211,6 +307,7 @@ class AgentTab:
         self._show("models", self.models, models_text(status))
         self._show("status", self.status, status_text(status))
         self._show("chain", self.chain, chain_table(status["chain"]))
+        self._show("plan", self.plan, plan_table(status["plan"]))
         running = status["running"]
         if running or self._was_running:
             self._draw(self._rgb if self._rgb is not None else self.controller.loop.obs["rgb_static"])

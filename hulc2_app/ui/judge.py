@@ -33,14 +33,16 @@ class Judgement:
     """The catalog task the oracle judges an instruction by, and why that one."""
 
     task: str
-    how: str  # "catalog" (one of its wordings), "nearest" (the closest wording), "chosen" (by the user), "chain"
+    # "catalog" (one of its wordings), "nearest" (the closest wording), "chosen" (by the user), "chain", "plan"
+    how: str
     wording: str | None = None  # the nearest catalog wording
     score: float | None = None  # its similarity, 0..1
 
     def describe(self) -> str:
         if self.how == "nearest":
             return f"{self.task} (nearest catalog wording: “{self.wording}”, similarity {self.score:.2f})"
-        return self.task + {"catalog": " (a catalog wording)", "chosen": " (as chosen)", "chain": ""}[self.how]
+        return self.task + {"catalog": " (a catalog wording)", "chosen": " (as chosen)", "chain": "",
+                            "plan": " (a plan's subtask)"}[self.how]
 
     def to_dict(self) -> dict:
         return {"task": self.task, "how": self.how, "wording": self.wording, "score": self.score,
