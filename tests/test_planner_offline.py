@@ -33,6 +33,19 @@ def test_abstract_forms_are_read_as_goals_in_the_order_said():
         == [("red", "container"), ("blue", "pink")]
 
 
+def test_a_place_named_before_is_what_in_it_inside_and_there_mean():
+    """"Open the drawer, put the red block in it and close it": the place said last, by a catalog wording too."""
+    assert [(g.kind, g.args) for g in understand("open the drawer, put the red block in it and close it")] == [
+        ("task", ("open_drawer",)), ("put", ("red", "drawer")), ("drawer", (False,))]
+    assert [g.args for g in understand("open the drawer and put the pink block inside")][1] == ("pink", "drawer")
+    assert [g.args for g in understand("put the blue block on top of the drawer, then the red block there")] == [
+        ("blue", "drawer_top"), ("red", "drawer_top")]
+    assert [(g.kind, g.args) for g in understand("take the red block out of the drawer, then close it again")] == [
+        ("lift", ("red",)), ("drawer", (False,))]
+    with pytest.raises(NotUnderstood, match="put the pink block inside"):  # no place said before
+        understand("put the pink block inside")
+
+
 def test_lights_skip_what_already_holds():
     # seed 1: red and green on, blue off
     assert _tasks("turn off all the lights", 1) == ["turn_off_red_light", "turn_off_green_light"]

@@ -51,6 +51,7 @@ def _normalise(text: str) -> str:
     text = re.sub(r"[!?\"]", " ", text)
     text = re.sub(r"\b(?:in (?:this|that|the same|the given|the following) order|one after the other|please)\b",
                   " ", text)
+    text = re.sub(r"\b(?:again|for me)\b", " ", text)
     return re.sub(r"\s+", " ", text).strip(" .,;:")
 
 
@@ -75,15 +76,16 @@ def understand(instruction: str) -> list[Goal]:
     text = _LIST_RE.sub(lambda m: "+".join(re.findall(_COLOR, m.group(0))), text)
     goals: list[Goal] = []
     last: str | None = None  # the block "it" refers to
+    place: str | None = None  # the place "in it", "inside" or "there" refers to
     verb: str | None = None  # the last clause's verb, for the next if it has none
     for clause in filter(None, (_FILLER_RE.sub("", c).strip() for c in _SPLIT_RE.split(text))):
         if m := re.fullmatch(r"<(\d+)>", clause):
             read = [Goal("task", (_WORDINGS[said[int(m.group(1))]],), said[int(m.group(1))])]
         else:
             drawer_said = any("drawer" in g.text for g in goals)
-            read = _clause(clause, last, drawer_said)
+            read = _clause(clause, last, drawer_said, place)
             if read is None and verb and not _VERB_RE.match(clause):  # "put A in X and B in Y": the verb carries
-                read = _clause(f"{verb} {clause}", last, drawer_said)
+                read = _clause(f"{verb} {clause}", last, drawer_said, place)
         verb = m.group(0) if read and (m := _VERB_RE.match(read[0].text)) else verb
         if read is None:
             raise NotUnderstood(
@@ -93,7 +95,19 @@ def understand(instruction: str) -> list[Goal]:
                 "'then'; a language model backend reads freer instructions")
         goals += read
         last = _referent(read[-1]) or last
+        place = _place_of(read[-1]) or place
     return goals
+
+
+def _place_of(goal: Goal) -> str | None:
+    """The place a goal names (what a later "put the blue block in it" means)."""
+    if goal.kind == "put":
+        return goal.args[1]
+    if goal.kind == "task":  # open_drawer, place_in_drawer_top, move_slider_left, lift_red_block_container, ...
+        named = [p for p in PLACES if goal.args[0].endswith(p) or goal.args[0].startswith(f"{p}_")
+                 or f"_{p}_" in goal.args[0]]
+        return max(named, key=len, default=None)
+    return {"drawer": "drawer", "slider": "slider"}.get(goal.kind)
 
 
 def _referent(goal: Goal) -> str | None:
@@ -122,9 +136,10 @@ def _place(words: str, preposition: str) -> str | None:
     return None
 
 
-def _clause(clause: str, last: str | None, drawer_said: bool = False) -> list[Goal] | None:
+def _clause(clause: str, last: str | None, drawer_said: bool = False, place: str | None = None) -> list[Goal] | None:
     """One clause's goals, None if it is not understood (last: the block "it" is; drawer_said: an earlier
-    clause named the drawer, the only thing "open it" or "close it" can mean)."""
+    clause named the drawer, the only thing "open it" or "close it" can mean; place: the place named last,
+    what "in it", "inside" or "there" mean)."""
     if re.fullmatch(r"(?:tidy|clean)(?: up)?(?: the \w+)?(?: up)?|clear (?:up )?the (?:table|workspace|desk)|"
                     r"put (?:everything|all the blocks|all blocks|the blocks|all the objects) away|"
                     r"put away (?:everything|all the blocks|all blocks|the blocks)|(?:make|leave) the \w+ tidy",
@@ -143,11 +158,13 @@ def _clause(clause: str, last: str | None, drawer_said: bool = False) -> list[Go
         side = re.search(r"\b(left|right)\b", clause)
         return [Goal("slider", (side.group(1),), clause)] if side else None
     verb = r"(?:put|place|move|store|stow|drop|set|bring|pack|hide|keep|stack|get)"
+    if place and (m := re.fullmatch(rf"{verb} (?P<what>.+?) (?:in it|into it|inside(?: it)?|in there|there)", clause)):
+        return _put(m.group("what"), "in", "", last, clause, place)
     if m := re.fullmatch(rf"{verb} (?:away )?(?P<what>.+?) (?:away )?(?P<prep>into|inside|in|onto|on top of|on|to)"
                          rf" (?P<where>.+)", clause):
         return _put(m.group("what"), m.group("prep"), m.group("where"), last, clause)
     if m := re.fullmatch(rf"(?:lift|pick up|grasp|grab|take|raise|hold|pick) (?:up )?(?:the )?({'|'.join(BLOCKS)}) "
-                         r"(?:block|cube)(?: up)?", clause):
+                         r"(?:block|cube)(?: up)?(?: (?:out of|out|from|off) (?:the )?[a-z ]+)?", clause):
         return [Goal("lift", (m.group(1),), clause)]
     for verbs, kind in ((r"rotate|turn|twist|spin", "rotate"), (r"push|slide|nudge|shove|move", "push")):
         if m := re.fullmatch(rf"(?:{verbs}) (?:the )?({'|'.join(BLOCKS)}) (?:block|cube)(?: (?:over )?(?:to(?:wards)? "
@@ -170,8 +187,10 @@ def _lights(clause: str) -> list[Goal] | None:
     return [Goal("light", (c, on.group(1) != "off"), clause) for c in colors]
 
 
-def _put(what: str, preposition: str, words: str, last: str | None, clause: str) -> list[Goal] | None:
-    place = _place(words, preposition)
+def _put(what: str, preposition: str, words: str, last: str | None, clause: str,
+         place: str | None = None) -> list[Goal] | None:
+    """Blocks into the place the words name (or `place`, one named before)."""
+    place = place or _place(words, preposition)
     if place is None:
         return None
     if re.fullmatch(r"(?:everything|all(?: of)? the (?:blocks|objects|cubes)|all blocks|every block|them all|all)",
