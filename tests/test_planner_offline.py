@@ -83,7 +83,7 @@ def test_tidy_up_stores_every_loose_block_and_closes_the_drawer():
 def test_what_it_cannot_read_or_do_is_refused_plainly():
     with pytest.raises(NotUnderstood, match="does not understand 'make me a sandwich'"):
         OfflinePlanner().plan("open the drawer and make me a sandwich", _state(0))
-    with pytest.raises(NotUnderstood, match="empty"):
+    with pytest.raises(PlanError, match="empty"):
         understand("  ")
     with pytest.raises(PlanError, match="'put everything in the drawer'.*no room for the blue block in the drawer"):
         OfflinePlanner().plan("put everything in the drawer", _state(0))
@@ -113,3 +113,14 @@ def test_what_is_unfinished_is_what_the_instruction_asked_that_does_not_hold():
     assert planner.unfinished(plan, done).steps == []  # the opened drawer is closed as asked later: not "unfinished"
     rotate = planner.plan("rotate the red block to the left", _state(0))
     assert planner.unfinished(rotate, _state(0)).steps == []  # an action, not a fact to check
+
+
+def test_an_empty_or_huge_instruction_is_refused_before_any_planning():
+    from hulc2_app.agent.llm_planner import LLMConfig, LLMPlanner
+
+    # nothing listens on port 9: a request would fail only after its retries, the check comes first
+    llm = LLMPlanner(LLMConfig(base_url="http://127.0.0.1:9/v1", model="m", retries=0, timeout_s=5))
+    for planner in (OfflinePlanner(), llm):
+        for text in ("", "   ", "turn off the lights and " * 100):
+            with pytest.raises(PlanError, match="empty|characters; at most"):
+                planner.plan(text, _state(0))

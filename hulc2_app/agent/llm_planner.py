@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from hulc2_app.agent.plan_prompt import build_prompt
-from hulc2_app.agent.planner import Plan, plan_from_text
+from hulc2_app.agent.planner import Plan, checked_instruction, plan_from_text
 from hulc2_app.agent.skills_api import STOP, PlanError
 from hulc2_app.tasks.symbolic import SymbolicState
 
@@ -171,6 +171,7 @@ class LLMPlanner:
         self.client = client if client is not None else LLMClient(config)
 
     def plan(self, instruction: str, state: SymbolicState) -> Plan:
+        instruction = checked_instruction(instruction)
         completion = self.client.complete(build_prompt(instruction, state))
         return plan_from_text(instruction, completion.text, state, self.name, complete=not completion.truncated)
 

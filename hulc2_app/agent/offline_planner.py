@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass
 
 from hulc2_app.agent.plan_prompt import state_line
-from hulc2_app.agent.planner import Plan
+from hulc2_app.agent.planner import Plan, checked_instruction
 from hulc2_app.agent.skills_api import PLACES, PlanError, SkillCall, Step, ground_call, where
 from hulc2_app.sim.layout import BLOCKS, LIGHTS, REGIONS
 from hulc2_app.tasks.catalog import CATALOG, get_task
@@ -68,7 +68,7 @@ _FILLER_RE = re.compile(r"^(?:(?:first|now|also|lastly|could you|can you|you sho
 
 def understand(instruction: str) -> list[Goal]:
     """The instruction as goals in the order said; NotUnderstood quoting the first part it cannot read."""
-    text = _normalise(instruction)
+    text = _normalise(checked_instruction(instruction))
     if not text:
         raise NotUnderstood("the instruction is empty; say what the robot should do")
     said: list[str] = []  # catalog wordings, each replaced by <index> so that splitting leaves them whole

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from hulc2_app.agent.skills_api import SkillCall, Step, ground
+from hulc2_app.agent.skills_api import PlanError, SkillCall, Step, ground
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.tasks.symbolic import SymbolicState
 
@@ -59,6 +59,17 @@ class Planner(Protocol):
         """Once every step succeeded: a plan for what the instruction asked that does not hold now (a later
         subtask undid it, or did it only in the oracle's eyes); no steps when all holds or it cannot tell."""
         ...
+
+
+def checked_instruction(instruction: str) -> str:
+    """The instruction as the planners read it (whitespace normalised); PlanError if it is empty, over
+    MAX_INSTRUCTION characters or not text, so that no planner (or model) gets a page of text."""
+    from hulc2_app.language import clean_instruction
+
+    try:
+        return clean_instruction(instruction)
+    except ValueError as exc:
+        raise PlanError(f"{exc}; say in a sentence what the robot should do") from None
 
 
 def plan_from_text(instruction: str, text: str, state: SymbolicState, backend: str = "edited",
