@@ -124,3 +124,19 @@ def test_an_empty_or_huge_instruction_is_refused_before_any_planning():
         for text in ("", "   ", "turn off the lights and " * 100):
             with pytest.raises(PlanError, match="empty|characters; at most"):
                 planner.plan(text, _state(0))
+
+
+def test_a_block_in_the_way_is_moved_elsewhere_first_unless_the_instruction_put_it_there():
+    pink_in_container = apply_effects(apply_effects(_state(0), get_task("lift_pink_block_table").effects),
+                                      get_task("place_in_container").effects)
+    assert pink_in_container.location["pink"] == "container"
+    tasks = [s.task for s in OfflinePlanner().plan("put the red block in the container", pink_in_container).steps]
+    assert tasks[0] == "lift_pink_block_container" and tasks[1].startswith("place_in_") and tasks[1] != \
+        "place_in_container" and tasks[2:] == ["lift_red_block_table", "place_in_container"]
+    # the pink block goes where the instruction puts nothing: not on top of the drawer, which it fills next
+    plan = OfflinePlanner().plan("put the red block in the container and the blue block on top of the drawer",
+                                 pink_in_container)
+    assert [s.task for s in plan.steps][1] != "place_in_drawer_top"
+    with pytest.raises(PlanError, match="no room for the red block in the container: it holds the blue block"):
+        OfflinePlanner().plan("put the blue block in the container, then the red block in the container",
+                              _state(0))

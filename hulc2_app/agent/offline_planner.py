@@ -211,13 +211,15 @@ def _put(what: str, preposition: str, words: str, last: str | None, clause: str,
 class _Draft:
     """A plan being written: the calls so far, their subtasks and the state they leave."""
 
-    def __init__(self, state: SymbolicState) -> None:
+    def __init__(self, state: SymbolicState, wanted: frozenset[str] = frozenset()) -> None:
         self.state = state
         self.calls: list[SkillCall] = []
         self.steps: list[Step] = []
         self.skipped: list[str] = []
         self.room_known = True
         self.goal = 0
+        self.wanted = wanted  # the places the instruction puts blocks: a block in the way goes elsewhere first
+        self.placed: set[str] = set()  # blocks this instruction put somewhere: never moved again to make room
 
     def do(self, name: str, *args: str) -> None:
         call = SkillCall(name, tuple(f"{a}_block" if a in BLOCKS and name not in ("push_button",) else a
@@ -279,8 +281,8 @@ class _Draft:
             self.skipped.append(f"the {b} block is {where(place)} already")
             return
         if not self.room(place):
-            raise PlanError(f"there is no room for the {b} block {where(place)}: it holds the "
-                            f"{' and '.join(s.blocks_on(place))} block")
+            self.make_room(place, b)
+        s = self.state
         if place == "drawer" and not s.drawer_open:
             self.free_hand(avoid="drawer")
             self.drawer(True)
@@ -288,6 +290,27 @@ class _Draft:
             self.free_hand(avoid=place)
         self.liftable(b)
         self.do("pick_and_place", b, place)
+        self.placed.add(b)
+
+    def make_room(self, place: str, b: str) -> None:
+        """Move the blocks in the way of `b` out of `place`, to a place with room that the instruction does not
+        fill (as a person would), unless the instruction itself put them there."""
+        in_way = [o for o in self.state.blocks_on(place) if o != b and o not in self.placed]
+        if not in_way:
+            raise PlanError(f"there is no room for the {b} block {where(place)}: it holds the "
+                            f"{' and '.join(self.state.blocks_on(place))} block")
+        for other in in_way:
+            to = next((p for p in sorted(_FREE_ORDER, key=lambda p: p in self.wanted)
+                       if p != place and self.room(p)), None)
+            if to is None:
+                raise PlanError(f"there is no room for the {b} block {where(place)}, and nowhere to move the "
+                                f"{other} block it holds")
+            self.put(other, to)
+            self.placed.discard(other)  # moved out of the way, not asked for: it may move again
+            if self.room(place):
+                return
+        raise PlanError(f"there is no room for the {b} block {where(place)}: it holds the "
+                        f"{' and '.join(self.state.blocks_on(place))} block")
 
     def stack(self, top: str, bottom: str) -> None:
         s = self.state
@@ -393,7 +416,7 @@ class _Draft:
 
 def plan_goals(goals: list[Goal] | tuple[Goal, ...], state: SymbolicState, instruction: str = "") -> Plan:
     """The plan that reaches the goals in turn from the state; PlanError naming the goal that cannot be met."""
-    draft = _Draft(state)
+    draft = _Draft(state, frozenset(g.args[1] for g in goals if g.kind == "put"))
     for index, goal in enumerate(goals):
         draft.goal = index
         try:
