@@ -29,6 +29,13 @@ def figure(value: float, digits: int = 3) -> str:
     return "0" if text in ("-0", "") else text
 
 
+def fixed(value: float, decimals: int = 1) -> str:
+    """A number to a fixed number of decimals, for readouts whose digits should not jump; never "-0.0" (a
+    coordinate a hair below zero reads as zero)."""
+    text = f"{float(value):.{decimals}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text
+
+
 def duration(seconds: float) -> str:
     """A time span: "2.6 s", "4 min 05 s", "1 h 02 min"."""
     seconds = float(seconds)

@@ -27,7 +27,7 @@ from hulc2_app.ui.affordance_tab import result_text
 from hulc2_app.ui.agent_tab import chain_table, status_text
 from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.controller import AffordanceView
-from hulc2_app.ui.teleop_tab import status_line
+from hulc2_app.ui.teleop_tab import pose_readout, status_line
 from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 from hulc2_app.ui.train_tab import log_html, plot_scales
 
@@ -55,6 +55,14 @@ def _agent_status(**changes) -> dict:
               "prediction": {"pixel": [100.0, 90.0], "depth": 1.216, "sigma": 0.0004, "distance_px": 30.0},
               "recording": {"frames": 1, "saved": None, "failure": None}}
     return {**status, **changes}
+
+
+def test_the_tcp_readout_never_says_minus_zero():
+    from hulc2_app.sim.rotations import top_down
+
+    text = pose_readout(np.array([0.562, -0.0004, 0.403]), top_down(-0.001), 0.08)
+    assert "x 56.2 · y 0.0 · z 40.3 cm · yaw 0° · gripper 8.0 cm" in text and "-0" not in text
+    assert "y -1.5" in pose_readout(np.array([0.5, -0.015, 0.4]), top_down(0.0), 0.0)
 
 
 def test_a_small_sigma_keeps_its_digit_and_one_of_a_thing_is_singular():

@@ -15,7 +15,7 @@ from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import ORANGE, RED, dot
 from hulc2_app.ui.scene_view import as_tuple
 from hulc2_app.ui.teleop import NUDGE_STEPS, TeleopController
-from hulc2_app.wording import plural
+from hulc2_app.wording import fixed, plural
 
 PREVIEW_EVERY = 3  # steps: 5 Hz previews at 15 Hz
 READOUT_EVERY = 5  # steps: the TCP pose readout at 3 Hz
@@ -41,8 +41,8 @@ def nudge_label(axis: int, direction: float) -> str:
 def pose_readout(position: np.ndarray, rotation: np.ndarray, gripper_width: float) -> str:
     """The TCP pose for people: x, y, z in cm, the yaw in degrees (0 at home), the gripper's opening in cm."""
     x, y, z = 100 * np.asarray(position, dtype=float)
-    return (f"**TCP** x {x:.1f} · y {y:.1f} · z {z:.1f} cm · yaw {np.degrees(yaw_of(rotation)):.0f}° · "
-            f"gripper {100 * gripper_width:.1f} cm")
+    return (f"**TCP** x {fixed(x)} · y {fixed(y)} · z {fixed(z)} cm · yaw {fixed(np.degrees(yaw_of(rotation)), 0)}° · "
+            f"gripper {fixed(100 * gripper_width)} cm")
 
 
 def status_line(s: dict) -> str:
