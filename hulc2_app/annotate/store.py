@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.files import file_key
 from hulc2_app.language import clean_instruction
 
 SOURCES = ("human", "auto")
@@ -128,8 +129,7 @@ class AnnotationStore:
     def revision(self) -> tuple:
         """Changes whenever any process writes the store (its files' sizes and times): views poll it to refresh
         what they show after an annotation is saved here, in another tab or by `annotate` on the command line."""
-        stats = (p.stat() for p in (self.path, self.path.with_name(self.path.name + "-wal")) if p.exists())
-        return tuple((s.st_mtime_ns, s.st_size) for s in stats)
+        return file_key(self.path), file_key(self.path.with_name(self.path.name + "-wal"))
 
     def _relative(self, path: str | Path) -> str:
         """How a recording's path is stored: relative to the database's folder."""

@@ -32,6 +32,7 @@ from pathlib import Path
 from hulc2_app.annotate.auto import parse_progress
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import DATA, FOLDERS
+from hulc2_app.files import file_key
 from hulc2_app.record.schemas import FINAL_SUFFIX
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.train_job import NICENESS
@@ -66,15 +67,8 @@ class DataJob:
 def data_key(recordings_dir: Path, store: AnnotationStore) -> tuple:
     """What changes whenever the data panel's content may: the store's revision, the labels file's time and
     size, and the finished recordings in the folder with their sizes and times."""
-    def stat(path: Path) -> tuple:
-        try:
-            s = path.stat()
-        except OSError:
-            return ()
-        return s.st_size, s.st_mtime_ns
-
-    recordings = tuple((p.name, stat(p)) for p in sorted(recordings_dir.glob(f"*{FINAL_SUFFIX}")))
-    return store.revision(), stat(FOLDERS.labels_path(recordings_dir)), recordings
+    recordings = tuple((p.name, file_key(p)) for p in sorted(recordings_dir.glob(f"*{FINAL_SUFFIX}")))
+    return store.revision(), file_key(FOLDERS.labels_path(recordings_dir)), recordings
 
 
 class DataJobs:

@@ -16,6 +16,7 @@ import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import DATA, FOLDERS
+from hulc2_app.files import file_key
 from hulc2_app.record.reader import RecordingSummary, inspect
 from hulc2_app.record.schemas import FINAL_SUFFIX
 from hulc2_app.wording import duration, percent, plural
@@ -99,11 +100,9 @@ class DataFacts:
                            dict(sorted(per_task.items())), labelled, changed)
 
     def _inspect(self, path: Path) -> RecordingSummary | None:
-        try:
-            stat = path.stat()
-        except OSError:
+        key = file_key(path)
+        if not key:
             return None
-        key = (stat.st_size, stat.st_mtime_ns)
         entry = self._inspected.get(path.name)
         if entry is None or entry[0] != key:
             entry = self._inspected[path.name] = (key, inspect(path))  # the summary only: no chunk is read
@@ -111,11 +110,9 @@ class DataFacts:
 
     def _read_labels(self, path: Path) -> tuple[np.ndarray, np.ndarray] | None:
         """The labels file's recording id and task per row, None without a readable file."""
-        try:
-            stat = path.stat()
-        except OSError:
+        key = file_key(path)
+        if not key:
             return None
-        key = (stat.st_size, stat.st_mtime_ns)
         if self._labels is None or self._labels[0] != key:
             try:
                 with np.load(path) as data:

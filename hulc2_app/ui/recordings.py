@@ -19,6 +19,7 @@ import numpy as np
 
 from hulc2_app.annotate.store import AnnotationStore, Window
 from hulc2_app.config import SimConfig
+from hulc2_app.files import file_key
 from hulc2_app.language import clean_instruction
 from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
@@ -84,14 +85,6 @@ def contradictions(window: tuple[int, int], text: str, seen: list[str] | None, j
     return problems
 
 
-def _file_key(path: Path) -> tuple:
-    try:
-        stat = path.stat()
-    except OSError:
-        return ()
-    return stat.st_size, stat.st_mtime_ns
-
-
 class RecordingsController:
     """The list of recordings, the one open for browsing, its frames, labels and annotations."""
 
@@ -136,7 +129,7 @@ class RecordingsController:
     def _checked(self, path: Path) -> RecordingSummary | None:
         """The full check (every chunk's CRC) of a file made when it was opened, if it is unchanged since."""
         entry = self._verified.get(str(path))
-        return entry[1] if entry is not None and entry[0] == _file_key(path) else None
+        return entry[1] if entry is not None and entry[0] == file_key(path) else None
 
     # ---------------------------------------------------------------- the open recording
     def open_recording(self, path: str | Path) -> Recording:
@@ -148,7 +141,7 @@ class RecordingsController:
         summary = self._checked(path)
         if summary is None:
             summary = inspect(path, verify=True)
-            self._verified[str(path)] = (_file_key(path), summary)
+            self._verified[str(path)] = (file_key(path), summary)
         if summary.damaged:
             raise UserError(f"{path.name} is damaged ({summary.problem}); run `hulc2-app recover {path}` "
                             "to keep every readable second of it")
