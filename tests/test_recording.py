@@ -145,7 +145,7 @@ def test_damaged_files_are_reported_not_crashed_on(recording, tmp_path, damage):
         bad.write_bytes(b"")
     summary = inspect(bad, verify=True)
     assert summary.damaged and summary.problem
-    with pytest.raises(RecordingError, match="damaged"):
+    with pytest.raises(RecordingError, match="damaged|cannot be opened"):
         with Recording(bad) as rec:  # a corrupt middle is found when its frames are read
             for _ in rec.iter_frames():
                 pass

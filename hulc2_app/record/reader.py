@@ -1,22 +1,138 @@
-"""Reading recordings: a summary that never raises, and frames by index or in order."""
+"""Reading recordings: a summary that never raises, and frames by index or in order.
+
+Nothing in a file is believed further than it can be checked: the summary section is read without
+opening a chunk, every chunk is read through salvage's checks (bounded decompression, CRC), and the
+app's metadata is validated before any of it is used (a file can be edited, or made, by anyone).
+"""
 
 from __future__ import annotations
 
 import base64
+import errno
+import heapq
 import io
 import json
+import math
+import os
+import stat
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
-from mcap.reader import SeekingReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, ChunkIndex, Footer, Message, Metadata, MetadataIndex, Statistics
+from mcap.stream_reader import StreamReader
 from PIL import Image
 
 from hulc2_app.record import schemas
 from hulc2_app.record.recorder import RecordingError, frame_at, frame_time_ns
-from hulc2_app.record.salvage import MAGIC, Damage, walk_file
+from hulc2_app.record.salvage import MAGIC, MAX_CHUNK_BYTES, Damage, Unreadable, chunk_records, read_chunk, walk_file
 from hulc2_app.sim.observation import Frame
+
+# The app records at 15 Hz; a rate outside this range is no recording's, and would make frame times overflow
+# (1e-300 Hz) or frames shorter than the simulation's step.
+CONTROL_HZ_RANGE = (1.0, 1000.0)
+_ASSUMED_HZ = 15.0  # the app's rate: what a summary's duration assumes for a file without a usable one
+_START_NS_LIMIT = 2**64  # MCAP log times are unsigned 64-bit
+_SHOWN_CHARS = 40  # of a bad metadata value, quoted back to the user
+_FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
+_NOT_FOUND = "file not found"
+
+
+def path_problem(path: Path) -> str | None:
+    """Why a path is not a regular file that can be looked at (missing, a symlink loop, a broken link, a folder,
+    no permission), or None."""
+    try:
+        info = path.stat()
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symlink loop (the link leads back to itself); fix or remove the link"
+        if exc.errno == errno.ENOENT and path.is_symlink():
+            return f"a broken symlink (it points to {os.readlink(path)}, which does not exist)"
+        if exc.errno == errno.ENOENT:
+            return _NOT_FOUND
+        return f"cannot read the file ({exc.strerror or exc}); check its permissions"
+    return None if stat.S_ISREG(info.st_mode) else "not a file (a folder?)"
+
+
+def _file_problem(path: Path) -> tuple[str | None, int]:
+    """Why a path is not an MCAP file at all (path_problem, empty, wrong magic), or None; and its size."""
+    problem = path_problem(path)
+    if problem is not None:
+        return problem, 0
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(len(MAGIC))
+    except OSError as exc:
+        return f"cannot read the file ({exc.strerror or exc}); check its permissions", 0
+    if size == 0:
+        return "empty file", 0
+    return (None if head == MAGIC else "not an MCAP file (wrong magic bytes)"), size
+
+
+def _shown(text: str) -> str:
+    return repr(text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "...")
+
+
+def _control_hz(text: str | None) -> float | None:
+    """The control rate a metadata string gives, None unless it is a number in CONTROL_HZ_RANGE."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    low, high = CONTROL_HZ_RANGE
+    return value if low <= value <= high else None  # NaN fails both
+
+
+def _start_ns(text: str | None) -> int | None:
+    """The start time a metadata string gives, None unless it is a whole number of nanoseconds MCAP can hold."""
+    if text is None or not (text.isascii() and text.isdigit()):  # isdigit alone takes superscripts int() refuses
+        return None
+    value = int(text)
+    return value if value < _START_NS_LIMIT else None
+
+
+def timing(metadata: dict[str, str]) -> tuple[int, float] | None:
+    """A recording's start time and control rate from its metadata: what frame numbers are computed from. None if
+    either is missing or unusable."""
+    start, hz = _start_ns(metadata.get("start_ns")), _control_hz(metadata.get("control_hz"))
+    return None if start is None or hz is None else (start, hz)
+
+
+def metadata_problem(metadata: dict[str, str]) -> str | None:
+    """What makes a recording's app metadata unusable, for the user; None if nothing does, or if there is none
+    (a file this app did not record, reported as that)."""
+    if not metadata:
+        return None
+    problems = []
+    if not metadata.get("recording_id"):
+        problems.append("recording_id is missing")
+    start, hz = metadata.get("start_ns"), metadata.get("control_hz")
+    if start is None:
+        problems.append("start_ns is missing")
+    elif _start_ns(start) is None:
+        problems.append(f"start_ns {_shown(start)} is not a whole number of nanoseconds")
+    low, high = CONTROL_HZ_RANGE
+    if hz is None:
+        problems.append("control_hz is missing")
+    elif _control_hz(hz) is None:
+        problems.append(f"control_hz {_shown(hz)} is not a rate from {low:g} to {high:g} Hz")
+    if "cameras" in metadata:
+        try:
+            cameras = json.loads(metadata["cameras"])
+        except ValueError:
+            cameras = None
+        if not isinstance(cameras, dict):
+            problems.append(f"cameras {_shown(metadata['cameras'])} is not a JSON object")
+    return "; ".join(problems) or None
+
+
+def _unusable(problem: str) -> str:
+    return f"its {schemas.METADATA_NAME} metadata is unusable ({problem})"
 
 
 @dataclass
@@ -30,7 +146,7 @@ class RecordingSummary:
     size_bytes: int
     channels: dict[str, int] = field(default_factory=dict)
     damaged: bool = False
-    problem: str | None = None
+    problem: str | None = None  # the damage if damaged, else what makes its metadata unusable (None: nothing)
     recovered: bool = False
     in_progress: bool = False
     metadata: dict[str, str] = field(default_factory=dict)
@@ -39,8 +155,8 @@ class RecordingSummary:
 
     @property
     def control_hz(self) -> float | None:
-        """The recording's control rate, None if its metadata lacks a usable one."""
-        return _number(self.metadata.get("control_hz"))
+        """The recording's control rate, None if its metadata lacks a usable one (see CONTROL_HZ_RANGE)."""
+        return _control_hz(self.metadata.get("control_hz"))
 
     @property
     def jumps(self) -> list[int]:
@@ -61,7 +177,7 @@ class RecordingSummary:
 def _describe(damage: Damage, last_frame: int | None) -> str:
     """A damaged stretch for the user: what, where in the file, and after which frame."""
     where = f"after frame {last_frame}" if last_frame is not None else "before the first frame"
-    rest = "" if damage.end is None else f"; readable again from byte {damage.end}"
+    rest = "" if damage.end in (None, damage.start) else f"; readable again from byte {damage.end}"
     return f"{damage.reason} at byte {damage.start}, {where}{rest}"
 
 
@@ -91,13 +207,14 @@ def _scan(path: Path) -> tuple[dict[str, str], dict[str, int], str | None]:
 def _damage(path: Path, metadata: dict[str, str]) -> str | None:
     """What is damaged in a file whose summary is intact, chunk by chunk (CRCs only, no message parsed),
     with the frame after which each damage lies."""
-    start_ns, hz = metadata.get("start_ns", ""), _number(metadata.get("control_hz"))
+    times = timing(metadata)
     last_frame, problems = None, []
     for record in walk_file(path, open_chunks=False):
         if isinstance(record, Damage):
             problems.append(_describe(record, last_frame))
-        elif type(record).__name__ == "Chunk" and start_ns.isdigit() and hz:
-            last_frame = frame_at(int(start_ns), record.message_end_time, hz)
+        elif type(record).__name__ == "Chunk" and times is not None:
+            start_ns, control_hz = times
+            last_frame = frame_at(start_ns, record.message_end_time, control_hz)
     return "; ".join(problems) or None
 
 
@@ -107,7 +224,7 @@ def _number(text: str | None) -> float | None:
         value = float(text)
     except (TypeError, ValueError):
         return None
-    return value if 0 < value < float("inf") else None
+    return value if 0 < value < math.inf else None
 
 
 def _unreadable(path: Path, size: int, in_progress: bool, problem: str) -> RecordingSummary:
@@ -122,33 +239,87 @@ def inspect(path: str | Path, verify: bool = False) -> RecordingSummary:
     """
     path = Path(path)
     in_progress = path.name.endswith(schemas.PART_SUFFIX)
+    problem, size = _file_problem(path)
+    if problem is not None:
+        return _unreadable(path, size, in_progress, problem)
     try:
-        if not path.is_file():
-            return _unreadable(path, 0, in_progress, "not a file (a folder?)" if path.exists() else "file not found")
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            if f.read(len(MAGIC)) != MAGIC:
-                return _unreadable(path, size, in_progress,
-                                   "empty file" if size == 0 else "not an MCAP file (wrong magic bytes)")
         return _summarise(path, size, in_progress, verify)
     except OSError as exc:
         return _unreadable(path, 0, in_progress, f"cannot read the file ({exc.strerror or exc}); check its permissions")
+
+
+@dataclass
+class _Index:
+    """What a finished file's summary section says, read without opening (so without decompressing) any chunk."""
+
+    channels: dict[int, Channel]
+    chunks: list[ChunkIndex]
+    counts: dict[int, int]  # channel id -> messages
+    metadata: dict[str, dict[str, str]]
+
+
+def _records_at(f: BinaryIO, offset: int) -> Iterator:
+    """Records from offset on, chunks returned whole (never decompressed) and none larger than any chunk may be."""
+    f.seek(offset)
+    return StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=MAX_CHUNK_BYTES).records
+
+
+def _read_index(f: BinaryIO, size: int) -> _Index:
+    """The summary section of an open file of `size` bytes; ValueError (or a record decoder's error) if it has none
+    or it is unreadable."""
+    if size < 2 * len(MAGIC) + _FOOTER_RECORD:
+        raise ValueError("too short to have a summary")
+    f.seek(size - _FOOTER_RECORD - len(MAGIC))
+    tail = f.read()
+    if tail[0] != Opcode.FOOTER or tail[-len(MAGIC):] != MAGIC:
+        raise ValueError("no footer")
+    footer = Footer.read(ReadDataStream(io.BytesIO(tail[1 + 8:-len(MAGIC)])))  # past its opcode and length
+    if not len(MAGIC) < footer.summary_start < size:
+        raise ValueError("no summary section")
+    index, statistics, metadata_at = _Index({}, [], {}, {}), None, []
+    for record in _records_at(f, footer.summary_start):
+        if isinstance(record, Statistics):
+            statistics = record
+        elif isinstance(record, Channel):
+            index.channels[record.id] = record
+        elif isinstance(record, ChunkIndex):
+            index.chunks.append(record)
+        elif isinstance(record, MetadataIndex):
+            metadata_at.append(record.offset)
+        elif isinstance(record, Footer):
+            break
+    if statistics is None:
+        raise ValueError("no statistics in the summary")
+    index.counts = dict(statistics.channel_message_counts)
+    for offset in metadata_at:
+        record = next(_records_at(f, offset))
+        if not isinstance(record, Metadata):
+            raise ValueError(f"the summary points at byte {offset} for metadata, which is not there")
+        index.metadata[record.name] = dict(record.metadata)
+    return index
+
+
+def _oversized(index: _Index) -> str | None:
+    """A summary whose chunk index declares a chunk past the bound: its file is damaged (or made to hurt)."""
+    sizes = [c.uncompressed_size for c in index.chunks if c.uncompressed_size > MAX_CHUNK_BYTES]
+    if not sizes:
+        return None
+    return (f"the summary says a chunk holds {max(sizes):,} bytes, more than the {MAX_CHUNK_BYTES >> 20} MiB any "
+            "recording holds (damage or a decompression bomb; not decoded)")
 
 
 def _summarise(path: Path, size: int, in_progress: bool, verify: bool) -> RecordingSummary:
     metadata, counts, problem, extra = {}, {}, None, {}
     try:
         with open(path, "rb") as f:
-            reader = SeekingReader(f)
-            summary = reader.get_summary()
-            if summary is None or summary.statistics is None:
-                raise ValueError("no summary section")
-            extra = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            metadata = extra.get(schemas.METADATA_NAME, {})
-            topics = {c.id: c.topic for c in summary.channels.values()}
-            counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
+            index = _read_index(f, size)
+        extra = index.metadata
+        metadata = extra.get(schemas.METADATA_NAME, {})
+        topics = {c.id: c.topic for c in index.channels.values()}
+        counts = {topics[cid]: n for cid, n in index.counts.items()}
+        problem = _oversized(index)
         if verify:
-            problem = _damage(path, metadata)
+            problem = "; ".join(p for p in (problem, _damage(path, metadata)) if p) or None
     except OSError:
         raise
     except Exception:  # noqa: BLE001 - no readable summary: truncated or corrupt, scan what is there
@@ -159,10 +330,14 @@ def _summarise(path: Path, size: int, in_progress: bool, verify: bool) -> Record
         lost = [(int(a), int(n)) for a, n in json.loads(extra.get(schemas.RECOVERY_METADATA, {}).get("lost", "[]"))]
     except (ValueError, TypeError):
         lost, problem = [], problem or "its recovery record is unreadable"
+    damaged = problem is not None
+    unusable = metadata_problem(metadata)
+    if not damaged and unusable:  # not damage: the file is as it was written, recovery would copy it as it is
+        problem = _unusable(unusable)
     rate = extra.get(schemas.TIMING_METADATA, {}).get("real_rate_hz")
     return RecordingSummary(
-        str(path), metadata.get("recording_id"), frames, frames / (_number(metadata.get("control_hz")) or 15.0), size, counts,
-        damaged=problem is not None, problem=problem, recovered=metadata.get("recovered") == "true",
+        str(path), metadata.get("recording_id"), frames, frames / (_control_hz(metadata.get("control_hz")) or _ASSUMED_HZ),
+        size, counts, damaged=damaged, problem=problem, recovered=metadata.get("recovered") == "true",
         in_progress=in_progress, metadata=metadata, lost=lost, real_rate_hz=_number(rate),
     )
 
@@ -176,27 +351,43 @@ class Recording:
 
     Frames are numbered 0..len-1 as they are in the file; in a recovered file whose middle was
     unreadable, the frames after a dropped stretch follow on (their log times keep the gap).
+    Chunks are found through the summary's index and each is checked before anything in it is
+    decoded (salvage.read_chunk, chunk_records): a flipped bit or a crafted chunk is an error, not
+    garbage or gigabytes.
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        name = self.path.name
+        problem, _ = _file_problem(self.path)
+        if problem is not None:  # nothing recovery could work on
+            raise RecordingError(f"{name} cannot be opened: {problem}")
         summary = inspect(self.path)
         if summary.damaged:
-            raise RecordingError(
-                f"{self.path.name} is damaged ({summary.problem}); run `hulc2-app recover {self.path}` "
-                "to keep every complete second of it"
-            )
-        if summary.control_hz is None or not {"start_ns", "recording_id"} <= summary.metadata.keys():
-            raise RecordingError(f"{self.path.name} has no readable {schemas.METADATA_NAME} metadata (not a "
-                                 "recording of this app, or that record was damaged); Foxglove can still show it")
+            raise RecordingError(f"{name} is damaged ({summary.problem}); run `hulc2-app recover {self.path}` "
+                                 "to keep every complete second of it")
+        unusable = metadata_problem(summary.metadata)
+        if unusable:  # the file is as it was written: recovery copies metadata as it is, so it is no advice here
+            raise RecordingError(f"{name} cannot be opened: {_unusable(unusable)}; its data is intact (Foxglove can "
+                                 "show it), but the app cannot number its frames without that")
+        times = timing(summary.metadata)
+        if times is None:
+            raise RecordingError(f"{name} has no readable {schemas.METADATA_NAME} metadata (not a recording of this "
+                                 "app, or that record was damaged); Foxglove can still show it")
         self.summary = summary
         self.metadata = summary.metadata
-        self.control_hz = summary.control_hz
-        self.start_ns = int(self.metadata["start_ns"])
+        self.start_ns, self.control_hz = times
         self.cameras = json.loads(self.metadata.get("cameras", "{}"))
         self.lost = sorted(summary.lost)
         self._file = open(self.path, "rb")
-        self._reader = SeekingReader(self._file, validate_crcs=True)  # a flipped bit is an error, not garbage
+        try:
+            self._size = os.fstat(self._file.fileno()).st_size
+            index = _read_index(self._file, self._size)
+        except Exception as exc:  # noqa: BLE001 - changed since it was inspected a moment ago
+            self._file.close()
+            raise RecordingError(f"{name} changed while it was being opened ({type(exc).__name__}); try again") from exc
+        self._chunks = sorted(index.chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        self._topics = {c.id: c.topic for c in index.channels.values()}
 
     def __len__(self) -> int:
         return self.summary.frames
@@ -221,6 +412,29 @@ class Recording:
     def _frame_of(self, log_time: int) -> int:
         return self._index(frame_at(self.start_ns, log_time, self.control_hz))
 
+    def _damaged(self, reason: str) -> RecordingError:
+        return RecordingError(f"{self.path.name} is damaged {reason}; run `hulc2-app recover {self.path}` to keep "
+                              "every readable second of it")
+
+    def _messages(self, topics: set[str], start: int | None = None, stop: int | None = None
+                  ) -> Iterator[tuple[str, Message]]:
+        """(topic, message) for the messages on topics logged in [start, stop), in log-time order (as mcap's reader
+        gives them: chunks are merged, so ones that overlap in time still come in order). Unreadable on a bad chunk."""
+        channels = {cid for cid, topic in self._topics.items() if topic in topics}
+        chunks = [c for c in self._chunks
+                  if (start is None or c.message_end_time >= start) and (stop is None or c.message_start_time < stop)
+                  and (not c.message_index_offsets or channels & c.message_index_offsets.keys())]
+        pending: list[tuple[int, int, int, str, Message]] = []  # log time, chunk, place in it: the order to give them
+        for order, entry in enumerate(chunks):
+            while pending and pending[0][0] < entry.message_start_time:  # no later chunk holds anything before these
+                yield heapq.heappop(pending)[3:]
+            for place, record in enumerate(chunk_records(read_chunk(self._file, entry.chunk_start_offset, self._size))):
+                if (isinstance(record, Message) and record.channel_id in channels
+                        and (start is None or record.log_time >= start) and (stop is None or record.log_time < stop)):
+                    heapq.heappush(pending, (record.log_time, order, place, self._topics[record.channel_id], record))
+        while pending:
+            yield heapq.heappop(pending)[3:]
+
     def iter_frames(self, start: int = 0, stop: int | None = None, images: bool = True) -> Iterator[Frame]:
         """Frames start..stop-1 in order, each a dict like an observation plus rel, abs and source."""
         stop = len(self) if stop is None else stop
@@ -228,32 +442,33 @@ class Recording:
             raise IndexError(f"frames {start}..{stop} are outside this recording's 0..{len(self)}")
         if start == stop:
             return
-        topics = [schemas.ROBOT_OBS, schemas.SCENE_OBS, schemas.ACTION, schemas.SIM_STATE]
+        topics = {schemas.ROBOT_OBS, schemas.SCENE_OBS, schemas.ACTION, schemas.SIM_STATE}
         if images:
-            topics += [schemas.STATIC_IMAGE, schemas.GRIPPER_IMAGE]
+            topics |= {schemas.STATIC_IMAGE, schemas.GRIPPER_IMAGE}
         self._read_up_to = start - 1
         try:
             yield from self._frames(topics, start, stop)
         except (IndexError, RecordingError):
             raise
         except Exception as exc:  # noqa: BLE001 - a corrupt chunk: say so instead of a decoder traceback
-            raise RecordingError(
-                f"{self.path.name} is damaged after frame {self._read_up_to} ({type(exc).__name__}); run "
-                f"`hulc2-app recover {self.path}` to keep every readable second of it"
-            ) from exc
+            where = f"after frame {self._read_up_to}" if self._read_up_to >= 0 else "at its start"
+            raise self._damaged(f"{where} ({exc.reason if isinstance(exc, Unreadable) else type(exc).__name__})") from exc
 
-    def _frames(self, topics: list[str], start: int, stop: int) -> Iterator[Frame]:
+    def _frames(self, topics: set[str], start: int, stop: int) -> Iterator[Frame]:
         current: dict | None = None
-        for _, channel, message in self._reader.iter_messages(
-            topics=topics, starting_at=self._time(start), ending_before=self._time(stop - 1) + 1,
-        ):
+        for topic, message in self._messages(topics, self._time(start), self._time(stop - 1) + 1):
             frame = self._frame_of(message.log_time)
             if current is None or current["frame"] != frame:
                 if current is not None:
                     yield current
                 current = {"frame": frame}
                 self._read_up_to = frame  # chunks hold whole frames: damage found later lies after it
-            _decode_into(current, channel.topic, message.data)
+            try:
+                _decode_into(current, topic, message.data)
+            except Exception as exc:  # noqa: BLE001 - its chunk checked out: the message was written like that
+                raise RecordingError(f"{self.path.name}: frame {frame}'s {topic} message is malformed "
+                                     f"({type(exc).__name__}); its checksum holds, so it was written that way and "
+                                     "recovery cannot change it") from exc
         if current is not None:
             yield current
 
@@ -261,11 +476,28 @@ class Recording:
         """One frame by index (0-based)."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} is outside this recording's 0..{len(self) - 1}")
-        return next(self.iter_frames(index, index + 1, images))
+        found = next(self.iter_frames(index, index + 1, images), None)
+        if found is None:  # the summary counts a frame the chunks do not hold
+            raise self._damaged(f"(frame {index} is not where its summary says)")
+        return found
 
     def events(self) -> list[dict]:
-        """The recording's events; their frame fields numbered as the frames are."""
-        events = [json.loads(m.data) for _, _, m in self._reader.iter_messages(topics=[schemas.EVENTS])]
+        """The recording's events; their frame fields numbered as the frames are.
+
+        An event message that is not a JSON object is skipped and the rest are kept: events only annotate
+        the frames, so one bad event must not stop a recording being opened, replayed or annotated.
+        """
+        events = []
+        try:
+            for _, message in self._messages({schemas.EVENTS}):
+                try:
+                    event = json.loads(message.data)
+                except ValueError:  # not JSON (or not text at all)
+                    continue
+                if isinstance(event, dict):
+                    events.append(event)
+        except Unreadable as exc:
+            raise self._damaged(f"({exc.reason})") from exc
         for event in events if self.lost else ():
             for key in ("frame", "start_frame", "end_frame"):
                 if isinstance(event.get(key), int):

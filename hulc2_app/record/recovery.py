@@ -25,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 
 from hulc2_app import __version__
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import inspect
+from hulc2_app.record.reader import inspect, metadata_problem, path_problem, timing
 from hulc2_app.record.recorder import RecordConfig, RecordingError, frame_at, register_channels, try_lock
 from hulc2_app.record.salvage import MAGIC, Damage, walk_file
 
@@ -98,10 +98,9 @@ def _keep_original(path: Path) -> Path:
 def recover(path: str | Path, config: RecordConfig = RecordConfig()) -> RecoveryResult:
     """Rewrite the readable part of a damaged or unfinished recording as a valid, finalised one."""
     path = Path(path)
-    if not path.exists():
-        raise RecordingError(f"{path} does not exist")
-    if not path.is_file():
-        raise RecordingError(f"{path.name} is not a file (a folder?); nothing to recover")
+    problem = path_problem(path)
+    if problem is not None:
+        raise RecordingError(f"{path.name}: {problem}; nothing to recover")
     try:
         source = open(path, "rb")
     except OSError as exc:
@@ -116,8 +115,14 @@ def recover(path: str | Path, config: RecordConfig = RecordConfig()) -> Recovery
         if source.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{path.name} is not an MCAP file; nothing to recover")
         unfinished = path.name.endswith(schemas.PART_SUFFIX)  # always rewritten: no need to check it first
-        if not unfinished and not inspect(path, verify=True).damaged:
-            raise RecordingError(f"{path.name} is complete and valid; nothing to recover")
+        if not unfinished:
+            summary = inspect(path, verify=True)
+            unusable = metadata_problem(summary.metadata)
+            if not summary.damaged and unusable:
+                raise RecordingError(f"{path.name} is not damaged, but its {schemas.METADATA_NAME} metadata is unusable "
+                                     f"({unusable}); recovery copies metadata as it is, so it cannot fix that")
+            if not summary.damaged:
+                raise RecordingError(f"{path.name} is complete and valid; nothing to recover")
         target = _final_name(path)
         if target != path and target.exists():
             return _finish_swap(path, target)
@@ -160,7 +165,7 @@ def _rewrite(source: Path, destination: Path, config: RecordConfig) -> tuple[int
     recovery metadata lists it so readers number the kept frames without it.
     """
     topics: dict[int, str] = {}
-    start_ns, control_hz = None, None
+    start_ns, control_hz, unusable = None, None, None
     frames, last, repeating = 0, -1, False
     lost: list[tuple[int, int]] = []
     problems: list[str] = []
@@ -181,9 +186,9 @@ def _rewrite(source: Path, destination: Path, config: RecordConfig) -> tuple[int
             elif kind == "Metadata" and item.name != schemas.RECOVERY_METADATA:
                 data = dict(item.metadata)
                 if item.name == schemas.METADATA_NAME:
+                    unusable = metadata_problem(data)  # kept as it is, and said: frames are then numbered as they come
+                    start_ns, control_hz = timing(data) or (None, None)
                     data.update(recovered="true", recovered_from=source.name)
-                    if "start_ns" in data and "control_hz" in data:
-                        start_ns, control_hz = int(data["start_ns"]), float(data["control_hz"])
                 writer.add_metadata(item.name, data)
             elif kind == "Message":
                 topic = topics.get(item.channel_id) or _standard_topics().get(item.channel_id)
@@ -203,7 +208,10 @@ def _rewrite(source: Path, destination: Path, config: RecordConfig) -> tuple[int
                         writer.flush()
                     frames += 1
                 writer.add_message(channels[topic], item.log_time, item.data, item.publish_time, item.sequence)
-        if start_ns is None:
+        if unusable:
+            problems.append(f"its {schemas.METADATA_NAME} metadata is unusable ({unusable}): the app cannot open the "
+                            "recovered file (Foxglove can)")
+        elif start_ns is None:
             problems.append(f"its {schemas.METADATA_NAME} metadata was unreadable: the app cannot open the "
                             "recovered file (Foxglove can)")
         problem = "; ".join(problems) or ("never finalised" if source.name.endswith(schemas.PART_SUFFIX) else None)
