@@ -7,7 +7,9 @@ call outside the API, an unknown object) rejects the whole plan with the offendi
 at the stop marker; blank lines, comments and code fences are skipped, a repeated `state = ...` line
 before the first call is the prompt echoed, and one after the calls is the next example beginning. A
 completion longer than any plan, or one cut off at its length limit, is refused: an endless answer
-never becomes a plan.
+never becomes a plan. A line with a control character, a lone surrogate or a character that hides or reorders
+text is refused naming it, and every name a message quotes shows its non-ASCII characters' code points, so a
+look-alike (a Cyrillic `с` for the `c` of close_drawer) does not read as the real name.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import ast
 
 from hulc2_app.agent.skills_api import OBJECTS, SKILLS, STOP, VALUES, PlanError, SkillCall
+from hulc2_app.untrusted import code_points, visible
 
 MAX_CALLS = 30  # far more than any instruction needs (the longest catalog chain is 5 tasks)
 MAX_CHARS = 4000
@@ -65,6 +68,11 @@ def parse_line(line: str, number: int = 1) -> SkillCall:
     """One line as a skill call, or PlanParseError saying why it is not one."""
     if len(line) > MAX_LINE_CHARS:
         raise PlanParseError(number, line, f"longer than {MAX_LINE_CHARS} characters; a skill call is one short line")
+    hidden = sorted({c for c in line if visible(c) != c and c != "\t"})
+    if hidden:  # a lone surrogate cannot even be encoded for the parser; the others read as other text
+        raise PlanParseError(number, line, f"it contains {', '.join(code_points(c) for c in hidden)}: control "
+                                           "characters, lone surrogates and characters that hide or reorder text "
+                                           "cannot be in a skill call")
     try:
         node = ast.parse(line, mode="eval").body
     except SyntaxError:
@@ -77,7 +85,7 @@ def parse_line(line: str, number: int = 1) -> SkillCall:
         raise PlanParseError(number, line, "only skills of the API can be called, by their names")
     name = node.func.id
     if name not in SKILLS:
-        raise PlanParseError(number, line, f"{name} is not a skill of the API (known: {', '.join(SKILLS)})")
+        raise PlanParseError(number, line, f"{code_points(name)} is not a skill of the API (known: {', '.join(SKILLS)})")
     params = SKILLS[name]
     values: dict[str, str] = {}
     for param, arg in zip(params, node.args, strict=False):
@@ -86,7 +94,8 @@ def parse_line(line: str, number: int = 1) -> SkillCall:
         raise PlanParseError(number, line, f"{name} takes {_count(params)}, not {len(node.args) + len(node.keywords)}")
     for keyword in node.keywords:
         if keyword.arg not in params or keyword.arg in values:
-            raise PlanParseError(number, line, f"{name} takes {_count(params)}; {keyword.arg or '**'} is not one")
+            shown = code_points(keyword.arg) if keyword.arg else "**"
+            raise PlanParseError(number, line, f"{name} takes {_count(params)}; {shown} is not one")
         values[keyword.arg] = _literal(keyword.value, number, line)
     if len(values) != len(params):
         raise PlanParseError(number, line, f"{name} takes {_count(params)}")
@@ -97,7 +106,8 @@ def parse_line(line: str, number: int = 1) -> SkillCall:
             value = f"{value}_block"  # a block named by its colour
         if value not in VALUES[param]:
             what = "object" if param in ("obj", "on") else "place" if param == "loc" else param
-            raise PlanParseError(number, line, f"unknown {what} {values[param]!r} (known: {', '.join(VALUES[param])})")
+            raise PlanParseError(number, line, f"unknown {what} '{code_points(values[param])}' "
+                                               f"(known: {', '.join(VALUES[param])})")
         args.append(value)
     return SkillCall(name, tuple(args), number)
 
@@ -127,5 +137,5 @@ def _kind(node: ast.expr) -> str:
     if isinstance(node, ast.Attribute):
         return "attribute access"
     if isinstance(node, ast.Name):
-        return f"a bare name ({node.id})"
+        return f"a bare name ({code_points(node.id)})"
     return f"an expression ({type(node).__name__})"
