@@ -16,7 +16,7 @@ from collections.abc import Sequence
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from hulc2_app.cli import affordance, data, evaluate, human, plan, policy, serve, sim  # noqa: E402
-from hulc2_app.cli.common import Handler  # noqa: E402
+from hulc2_app.cli.common import Handler, say  # noqa: E402
 from hulc2_app.errors import Hulc2Error  # noqa: E402
 
 _GROUPS = (serve, sim, data, affordance, policy, evaluate, plan)
@@ -50,7 +50,7 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
 
 def _print_human(result: dict, command: str) -> None:
     """The result as lines and tables (human.py); `command` picks a command's own view ("cache prune")."""
-    print(human.render(result, command))
+    say(human.render(result, command))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -63,19 +63,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         result = handlers[args.command](args)
     except Hulc2Error as exc:  # bad input, a bad file, a refused action: the message says what to do
-        print(f"hulc2-app {command}: {exc}", file=sys.stderr)
+        say(f"hulc2-app {command}: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"hulc2-app {command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # Ctrl+C; a command may say what it leaves behind (collect's unfinished files)
+        say(f"hulc2-app {command}: interrupted" + (f"; {exc}" if str(exc) else ""), file=sys.stderr)
         return 130
     except OSError as exc:  # a file the command needs cannot be read or written: say which, no traceback
         where = f" {exc.filename}" if exc.filename else ""
-        print(f"hulc2-app {command}: cannot use{where} ({exc.strerror or exc}); check the path and its permissions",
-              file=sys.stderr)
+        say(f"hulc2-app {command}: cannot use{where} ({exc.strerror or exc}); check the path and its permissions",
+            file=sys.stderr)
         return 1
     if result is None:
         return 0
     if args.json:
+        # ensure_ascii (the default) writes every control character as \uXXXX: the JSON is inert in a terminal too
         print(json.dumps(result, indent=2, default=float))
     else:
         _print_human(result, " ".join(filter(None, (command, getattr(args, "action", None)))))

@@ -8,7 +8,7 @@ import sys
 import time
 
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
-from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store
+from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, say
 from hulc2_app.config import FOLDERS
 from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
 
@@ -25,7 +25,7 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     skipped = scan(recordings, store)[1]
     labels = extract_all(recordings, store)
     for entry in skipped + labels.skipped:  # one bad file does not stop training on the others
-        print(f"skipped {entry}", file=sys.stderr)
+        say(f"skipped {entry}", file=sys.stderr)
     try:
         data = load_data(labels, store, FOLDERS.cache_root(recordings), size,
                          val_fraction=val_fraction, data_fraction=data_fraction, seed=seed)

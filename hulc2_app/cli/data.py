@@ -8,9 +8,11 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
-from hulc2_app.cli.common import AddCommand, UsageError, open_store
+from hulc2_app.cli.common import AddCommand, UsageError, open_store, say
 from hulc2_app.config import DATA, FOLDERS
+from hulc2_app.untrusted import terminal_text
 
 
 def _collect(args: argparse.Namespace) -> dict:
@@ -28,23 +30,31 @@ def _collect(args: argparse.Namespace) -> dict:
     return report.to_dict(SimConfig().control_hz)
 
 
+def _check_path(path: str) -> None:
+    """UsageError naming what the path really is when it is neither a folder nor a file to read (missing, a symlink
+    loop, a broken link), rather than "does not exist" for all of them."""
+    from hulc2_app.record.reader import path_problem
+
+    problem = None if os.path.isdir(path) else path_problem(Path(path))
+    if problem is not None:
+        raise UsageError(f"{path}: {problem}")
+
+
 def _info(args: argparse.Namespace) -> dict:
     from hulc2_app.record.reader import inspect
 
-    if not os.path.exists(args.path):
-        raise UsageError(f"{args.path} does not exist")
+    _check_path(args.path)
     return inspect(args.path, verify=True).to_dict()
 
 
 def _recover(args: argparse.Namespace) -> dict:
     from hulc2_app.record.recovery import recover, recover_all
 
-    if not os.path.exists(args.path):
-        raise UsageError(f"{args.path} does not exist")
+    _check_path(args.path)
     results = recover_all(args.path) if os.path.isdir(args.path) else [recover(args.path)]
     if not args.json:  # one line per file; the lists below are for --json
         for result in results:
-            print(result.describe(), file=sys.stderr)
+            say(result.describe(), file=sys.stderr)
     return {"recovered": [r.__dict__ for r in results if not r.left_alone],
             "left_alone": [{"path": r.original, "why": r.left_alone} for r in results if r.left_alone]}
 
@@ -66,19 +76,19 @@ def _annotate(args: argparse.Namespace) -> dict:
     if args.action == "stats":
         from hulc2_app.tasks.catalog import TASKS
 
-        return store.coverage(tasks=TASKS)
+        return {**store.coverage(tasks=TASKS), "skipped": store.unreadable()}
     if not args.out:
         raise UsageError("annotate export needs --out PATH")
     path = store.export_calvin(args.out) if args.format == "calvin" else store.export_json(args.out)
-    return {"exported": str(path), "windows": len(store.windows())}
+    # rows another tool wrote that are not a window's are left out of the export: name each
+    return {"exported": str(path), "windows": len(store.windows()), "skipped": store.unreadable()}
 
 
 def _cache(args: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
+    from hulc2_app.annotate.auto import UNREADABLE, recording_files, unreadable_reason
     from hulc2_app.record.cache import CacheConfig, CacheError, build_cache, prune_caches
-    from hulc2_app.record.recorder import RecordingError
-    from hulc2_app.record.schemas import FINAL_SUFFIX
 
     if not os.path.isdir(args.recordings):
         raise UsageError(f"no recordings folder at {args.recordings}")
@@ -87,7 +97,7 @@ def _cache(args: argparse.Namespace) -> dict:
         report = prune_caches(args.recordings, root, dry_run=args.dry_run)
         if not args.json:  # one line per folder; the lists are for --json
             for line in report.describe():
-                print(line, file=sys.stderr)
+                say(line, file=sys.stderr)
         return report.to_dict()
     if args.dry_run:
         raise UsageError("--dry-run is for cache prune; cache build always builds")
@@ -95,14 +105,16 @@ def _cache(args: argparse.Namespace) -> dict:
         config = CacheConfig(args.static_size, args.gripper_size)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    paths = sorted(p for p in os.listdir(args.recordings) if p.endswith(FINAL_SUFFIX))
-    built, skipped = [], []
-    for name in tqdm(paths, desc="cache", unit="recording", file=sys.stderr, disable=args.quiet):
+    paths, outside = recording_files(args.recordings)
+    built, skipped = [], [{"recording": path.name, "problem": problem} for path, problem in outside]
+    for path in tqdm(paths, desc="cache", unit="recording", file=sys.stderr, disable=args.quiet):
         try:
-            cached = build_cache(os.path.join(args.recordings, name), root, config)
-            built.append({"recording": name, "frames": cached.frames, "folder": str(cached.folder)})
-        except (RecordingError, CacheError, OSError) as exc:  # one bad file: the rest are still built
-            skipped.append({"recording": name, "problem": str(exc)})
+            cached = build_cache(path, root, config)
+            built.append({"recording": path.name, "frames": cached.frames, "folder": str(cached.folder)})
+        except CacheError as exc:  # one bad file: the rest are still built
+            skipped.append({"recording": path.name, "problem": str(exc)})
+        except UNREADABLE as exc:
+            skipped.append({"recording": path.name, "problem": unreadable_reason(exc)})
     return {"built": built, "skipped": skipped}
 
 
@@ -132,7 +144,7 @@ def _progress_bar(what: str, args: argparse.Namespace) -> Iterator[Callable[[flo
     with tqdm(total=100, desc=what, unit="%", file=sys.stderr, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}") as bar:
         def progress(fraction: float, text: str) -> None:
             bar.n = round(100 * fraction)
-            bar.set_postfix_str(text)  # refreshes the bar
+            bar.set_postfix_str(terminal_text(text))  # refreshes the bar; text names files
 
         yield progress
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from hulc2_app.agent.protocol import CHECKPOINTS, KINDS
-from hulc2_app.cli.common import AddCommand, UsageError
+from hulc2_app.cli.common import AddCommand, UsageError, say
 from hulc2_app.cli.plan import llm_arguments
 from hulc2_app.config import FOLDERS
 
@@ -85,15 +85,15 @@ def _eval(args: argparse.Namespace) -> dict | None:
     files = write_report(summaries, args.report) if args.report else []
     if args.json:
         return {"agents": summaries, "report": [str(f) for f in files]}
-    print(markdown(summaries))
+    say(markdown(summaries))
     for summary in summaries:
         for chain in summary["results"]:
             failed = next((r for r in chain["runs"] if not r["success"]), None)
             if failed is not None and args.why:
-                print(f"{summary['agent']} chain {chain['index']}: {failed.get('task')} failed after "
-                      f"{chain['completed']} done: {failed['why']}")
+                say(f"{summary['agent']} chain {chain['index']}: {failed.get('task')} failed after "
+                    f"{chain['completed']} done: {failed['why']}")
     for f in files:
-        print(f"report: {f}")
+        say(f"report: {f}")
     return None
 
 

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from hulc2_app.cli.common import AddCommand, UsageError
+from hulc2_app.cli.common import AddCommand, UsageError, say
 from hulc2_app.config import FOLDERS, SimConfig
 from hulc2_app.policy.config import (
     MAX_STEPS,
@@ -65,7 +65,7 @@ def _train_gripper(args: argparse.Namespace) -> dict:
 
     valid, skipped = scan(args.recordings, open_store(args.recordings))
     for entry in skipped:
-        print(f"skipped {entry}", file=sys.stderr)
+        say(f"skipped {entry}", file=sys.stderr)
     sizes = CacheConfig(gripper_size=GripperEncoderConfig().image_size)
     caches = [build_cache(s.path, FOLDERS.cache_root(args.recordings), sizes) for s in valid]
     out = args.out or os.path.join(FOLDERS.models, f"gripper-encoder-{time.strftime('%Y%m%d-%H%M%S')}")

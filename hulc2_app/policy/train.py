@@ -40,6 +40,7 @@ from hulc2_app.training.events import EventLog
 from hulc2_app.training.run_folder import RunFolder
 from hulc2_app.training.schedule import Budget, cosine_lr
 from hulc2_app.training.settings import ConfigError
+from hulc2_app.untrusted import terminal_text
 
 LOSSES = ("loss", "arm_nll", "gripper_loss", "kl", "clip_loss")
 
@@ -56,7 +57,7 @@ def prepare_data(recordings: str | Path, config: PolicyConfig, train_config: Pol
     store = AnnotationStore(FOLDERS.database_path(recordings))
     valid, skipped = scan(recordings, store)
     for entry in skipped:  # one bad file does not stop training on the others
-        print(f"skipped {entry}", file=log or sys.stderr, flush=True)
+        print(terminal_text(f"skipped {entry}"), file=log or sys.stderr, flush=True)  # entries name files
     paths = {s.recording_id: s.path for s in valid}
     return load_data(paths, store.windows(), FOLDERS.cache_root(recordings), config, train_config.val_fraction,
                      train_config.data_fraction, features)
