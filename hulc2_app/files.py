@@ -1,7 +1,10 @@
-"""What says a file changed, for views and caches that re-read a file only when it did."""
+"""Facts about a file on disk: what says it changed (views and caches re-read a file only when it did), and
+whether a path is a symlink loop (which `exists()` reports like a missing file)."""
 
 from __future__ import annotations
 
+import errno
+import os
 from pathlib import Path
 
 
@@ -13,3 +16,14 @@ def file_key(path: str | Path) -> tuple:
     except OSError:
         return ()
     return stat.st_size, stat.st_mtime_ns
+
+
+def symlink_loop(path: str | Path) -> bool:
+    """Whether following the path's links never ends (ELOOP): a message should say so, not "file not found"."""
+    try:
+        os.stat(path)
+    except OSError as exc:
+        return exc.errno == errno.ELOOP
+    except ValueError:  # a NUL in the name
+        return False
+    return False

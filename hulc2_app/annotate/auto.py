@@ -31,7 +31,7 @@ from typing import TextIO
 
 import numpy as np
 
-from hulc2_app.annotate.store import AnnotationError, AnnotationStore
+from hulc2_app.annotate.store import AnnotationError, AnnotationStore, outside_problem
 from hulc2_app.config import DATA, SimConfig
 from hulc2_app.record.reader import Recording, RecordingSummary, inspect
 from hulc2_app.record.recorder import RecordingError
@@ -47,6 +47,9 @@ PROGRESS_EVERY = 200  # frames between progress reports while a recording's stat
 # how far a folder-wide job is (0..1) and what it is doing, for a progress bar (CLI and browser alike)
 Progress = Callable[[float, str], None]
 PROGRESS_EVENT = "progress"  # a progress line's "event" (`--json` writes them on stderr; the Train tab reads them)
+# What reading one recording raises when its content is bad (metadata that is not a number or not JSON, a frame
+# without a state): that file is skipped with why and the batch goes on. Bugs of the app's own raise other errors.
+UNREADABLE = (RecordingError, ValueError, KeyError, OSError)
 
 
 def no_progress(fraction: float, text: str) -> None:
@@ -79,23 +82,65 @@ class AutoReport:
     candidates: int = 0
     added: int = 0
     per_task: dict[str, int] = field(default_factory=dict)
-    skipped: list[str] = field(default_factory=list)  # "path: why" for each file that could not be read
+    # "path: why" for each file not annotated: unreadable, a link out of the folder, another copy of a recording
+    skipped: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
 
 
-def scan(directory: str | Path, store: AnnotationStore) -> tuple[list[RecordingSummary], list[str]]:
-    """Register every valid recording in the folder with the store; (valid summaries, skipped paths)."""
-    valid, skipped = [], []
+def recording_files(directory: str | Path) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """The finished recordings in a folder, in name order, and (path, why) for each *.mcap there that is not a file
+    of the folder: a symlink loop."""
+    files, skipped = [], []
     for path in sorted(Path(directory).glob(f"*{FINAL_SUFFIX}")):
+        problem = outside_problem(path, Path(directory))
+        if problem is None:
+            files.append(path)
+        else:
+            skipped.append((path, problem))
+    return files, skipped
+
+
+def scan(directory: str | Path, store: AnnotationStore) -> tuple[list[RecordingSummary], list[str]]:
+    """Register every valid recording in the folder with the store; (valid summaries, "path: why" of the skipped).
+
+    The store knows a recording by its id, so files that share one (a copy, a recovered file beside its original)
+    are one recording: the one with the most frames (the first by name of equal ones) is registered and annotated,
+    and the others are named as skipped. Registering each would move the id's path and frame count from file to
+    file, and windows chosen on the longer one would not fit the shorter.
+    """
+    files, outside = recording_files(directory)
+    skipped = [f"{path}: {problem}" for path, problem in outside]
+    by_id: dict[str, list[RecordingSummary]] = collections.defaultdict(list)
+    for path in files:
         summary = inspect(path)
         if summary.damaged or not summary.recording_id or summary.control_hz is None:
             skipped.append(f"{path}: {summary.problem or 'not a recording of this app (no id or control rate)'}")
             continue
-        store.register_recording(summary.recording_id, path, summary.frames, summary.control_hz)
-        valid.append(summary)
+        by_id[summary.recording_id].append(summary)
+    valid = []
+    for copies in by_id.values():
+        kept = max(copies, key=lambda s: s.frames)  # max keeps the first of equals: files come in name order
+        for other in copies:
+            if other is not kept:
+                skipped.append(f"{other.path}: the same recording (id {other.recording_id}) as {kept.path}, which is "
+                               f"used instead ({plural(kept.frames, 'frame')}, this file {other.frames}); keep one "
+                               "copy in the folder and move the other out")
+        store.register_recording(kept.recording_id, kept.path, kept.frames, kept.control_hz)
+        valid.append(kept)
+    valid.sort(key=lambda s: s.path)
     return valid, skipped
+
+
+def unreadable_reason(exc: Exception) -> str:
+    """Why a recording could not be read, for the line that names it: a RecordingError says it in full, a parse error
+    of its content is said to be one."""
+    if isinstance(exc, RecordingError):
+        return str(exc)
+    if isinstance(exc, OSError):
+        return f"cannot read it ({exc.strerror or exc})"
+    return f"its content cannot be read ({type(exc).__name__}: {exc}); `hulc2-app info` shows what it holds"
 
 
 def _snapshots(path: str, env, on_frame: Callable[[int], None] = lambda k: None) -> list:
@@ -186,8 +231,8 @@ def auto_annotate(directory: str | Path, store: AnnotationStore, fraction: float
         try:
             snapshots = _snapshots(summary.path, env, lambda k, base=base, where=where: on_progress(
                 (base + k / 2) / total, f"{where}: reading its states"))
-        except (RecordingError, OSError) as exc:  # damage inside the file: the rest of the batch goes on
-            report.skipped.append(f"{summary.path}: {exc}")
+        except UNREADABLE as exc:  # damage or bad metadata inside the file: the rest of the batch goes on
+            report.skipped.append(f"{summary.path}: {unreadable_reason(exc)}")
             continue
         on_progress((base + summary.frames / 2) / total, f"{where}: judging windows")
         taken = {(w.start_frame, w.end_frame) for w in existing}

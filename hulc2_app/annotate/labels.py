@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.annotate.auto import Progress, no_progress, scan
+from hulc2_app.annotate.auto import UNREADABLE, Progress, no_progress, scan, unreadable_reason
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import DATA, FOLDERS, SimConfig
 from hulc2_app.record.reader import Recording
@@ -79,7 +79,8 @@ class LabelSet:
     grip: list[float] = field(default_factory=list)  # the interaction's Interaction.grip
     yaw: list[float] = field(default_factory=list)  # the hand's heading at the interaction
     approach: list[np.ndarray] = field(default_factory=list)  # the interaction's Interaction.approach
-    skipped: list[str] = field(default_factory=list)  # "path: why" for recordings that could not be read
+    # "path: why" for recordings that could not be read, and the store's rows that are not a recording's or a window's
+    skipped: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -121,8 +122,14 @@ class LabelSet:
 
 
 def static_calibration(recording: Recording) -> CameraCalibration:
-    cam = recording.cameras["static"]
-    return CameraCalibration(cam["name"], cam["width"], cam["height"], cam["fovy_deg"], np.array(cam["cam_to_world"]))
+    """The static camera as it was recorded; RecordingError naming the file if its metadata lacks a usable one."""
+    try:
+        cam = recording.cameras["static"]
+        return CameraCalibration(cam["name"], int(cam["width"]), int(cam["height"]), float(cam["fovy_deg"]),
+                                 np.array(cam["cam_to_world"], dtype=float).reshape(4, 4))
+    except (KeyError, TypeError, ValueError) as exc:  # metadata is only text from a file
+        raise RecordingError(f"{recording.path.name} has no usable static camera calibration in its metadata "
+                             f"({type(exc).__name__}: {exc}); labels are projected with it") from None
 
 
 def find_interactions(frames: list[Frame], env: PlayTableEnv) -> Iterator[Interaction]:
@@ -212,9 +219,9 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
     windows = store.windows(recording.recording_id)
     if not windows:
         return out
+    static = static_calibration(recording)  # before reading the frames: a file without one is refused at once
     if frames is None:
         frames = list(recording.iter_frames(images=False))
-    static = static_calibration(recording)
     interactions = list(find_interactions(frames, env))
     own = {w.id: window_interaction(interactions, w.start_frame, w.end_frame, horizon) for w in windows}
     for interaction in interactions:
@@ -247,11 +254,12 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
 
 def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DEFAULT_HORIZON,
                 on_progress: Progress = no_progress) -> LabelSet:
-    """Labels of every annotated recording in the folder; one that cannot be read is skipped (in
-    `skipped`, with why) and the others are labelled. on_progress(share of recordings done, what) as it goes."""
+    """Labels of every annotated recording in the store; one that cannot be read is skipped (in `skipped`, with
+    why, as are the store's unreadable rows) and the others are labelled. on_progress(share of recordings done,
+    what) as it goes."""
 
     env = PlayTableEnv(SimConfig(render=False))
-    labels = LabelSet()
+    labels = LabelSet(skipped=store.unreadable())  # recordings() leaves out a path out of the folder: never opened
     annotated = [info for rid, info in store.recordings().items() if Path(info["path"]).exists() and store.windows(rid)]
     for number, info in enumerate(annotated):
         on_progress(number / len(annotated), f"recording {number + 1} of {len(annotated)}")
@@ -259,8 +267,8 @@ def extract_all(directory: str | Path, store: AnnotationStore, horizon: int = DE
         try:
             with Recording(info["path"]) as recording:
                 extract_recording(recording, store, env, horizon, part)
-        except (RecordingError, OSError) as exc:
-            labels.skipped.append(f"{info['path']}: {exc}")
+        except UNREADABLE as exc:  # damage or bad metadata inside the file: the rest are labelled
+            labels.skipped.append(f"{info['path']}: {unreadable_reason(exc)}")
             continue
         labels.extend(part)
     on_progress(1.0, f"{len(labels)} labelled frames")

@@ -6,12 +6,17 @@ is refused with StoreError and never written to: what to salvage from it is the 
 Recording paths are stored relative to the database's folder, so a recordings folder moved or copied
 with its database keeps its annotations (stores of schema version 0 held the paths as given: opening
 one converts them). The schema version is SQLite's user_version; a newer one is refused.
+
+What every writer saves goes through add/update, which refuse text that hides or reorders itself. What is read is
+checked row by row: a row another tool wrote (bytes as text, a NULL, a word for a frame, a path out of the folder)
+is left out of recordings() and windows(), named with why by unreadable(), and never changed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import sqlite3
 import time
@@ -22,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.files import file_key
+from hulc2_app.files import file_key, symlink_loop
 from hulc2_app.language import clean_instruction
+from hulc2_app.untrusted import terminal_text, text_problem
 
 SOURCES = ("human", "auto")
 SCHEMA_VERSION = 1  # 1: recording paths relative to the database's folder
@@ -52,6 +58,8 @@ CREATE TABLE IF NOT EXISTS windows (
 );
 CREATE INDEX IF NOT EXISTS windows_by_recording ON windows (recording_id, start_frame);
 """
+_WINDOW_COLUMNS = "id, recording_id, start_frame, end_frame, text, task, source, created, updated"
+_RECORDING_COLUMNS = "rowid, id, path, frames, control_hz"
 
 
 class AnnotationError(Hulc2Error, ValueError):
@@ -61,6 +69,43 @@ class AnnotationError(Hulc2Error, ValueError):
 class StoreError(AnnotationError):
     """The annotation database file cannot be used (damaged, not SQLite, unreadable); the message names
     the file and what to do. An AnnotationError, so whatever reports refused annotations reports it too."""
+
+
+def _what(value: object) -> str:
+    """A stored value that does not belong in its column, as a message shows it: its kind, and its text or number
+    escaped (never raw bytes or control characters)."""
+    if value is None:
+        return "empty (NULL)"
+    if isinstance(value, bytes):
+        return f"{len(value)} bytes (a BLOB)"
+    if isinstance(value, str):
+        return f'the text "{terminal_text(value)}"'
+    return f"the number {value}"
+
+
+def _recording_name(value: object) -> str:
+    """A recording id read from a row, as a message names it."""
+    return terminal_text(value) if isinstance(value, str) else _what(value)
+
+
+def _whole(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def outside_problem(path: Path, folder: Path) -> str | None:
+    """Why path is not one of folder's files (None if it is), as what it is instead: a path out of the folder (`..`,
+    an absolute path elsewhere), a symlink loop, a name no file can have. A path read from a file (a store row) can
+    name any file on the machine; only a path that lies inside the folder is opened. The check is on the path as
+    written, not where links lead: a link the user put into the folder (recordings kept on another disk) is theirs."""
+    if "\x00" in str(path):
+        return "a name with a NUL character, which no file can have"
+    if symlink_loop(path):
+        return "a symlink loop (the link leads back to itself), not a file; remove the link"
+    written, home = Path(os.path.abspath(path)), Path(os.path.abspath(folder))
+    if not written.is_relative_to(home):
+        return (f"a path outside {terminal_text(home)} (it names {terminal_text(written)}): only files inside the "
+                "folder are opened")
+    return None
 
 
 def _found(stored: str, folder: Path) -> Path:
@@ -89,6 +134,27 @@ class Window:
     @property
     def length(self) -> int:
         return self.end_frame - self.start_frame + 1
+
+
+def _window_problem(row: tuple) -> str | None:
+    """What in a windows row (as _WINDOW_COLUMNS lists them) cannot be a window's, None if it is a window."""
+    _, recording_id, start, end, text, task, source, created, updated = row
+    if not isinstance(recording_id, str):
+        return f"its recording is {_what(recording_id)}, not a recording id"
+    for name, frame in (("start", start), ("end", end)):
+        if not _whole(frame):
+            return f"its {name} frame is {_what(frame)}, not a frame number"
+    if not 0 <= start < end:
+        return f"its frames {start}..{end} are not a window (from frame 0 on, start before end)"
+    if not isinstance(text, str):
+        return f"its text is {_what(text)}, not text"
+    if task is not None and not isinstance(task, str):
+        return f"its task is {_what(task)}, not a task name"
+    if source not in SOURCES:
+        return f"its source is {_what(source)}, not one of {', '.join(SOURCES)}"
+    if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in (created, updated)):
+        return f"its times are {_what(created)} and {_what(updated)}, not times"
+    return None
 
 
 class AnnotationStore:
@@ -180,17 +246,58 @@ class AnnotationStore:
             )
 
     def recordings(self) -> dict[str, dict]:
+        """Every known recording, by id: its path (inside the database's folder), frames and control rate; rows that
+        are not a recording's are left out (unreadable() names them)."""
         with self._connect() as conn:
-            rows = conn.execute("SELECT id, path, frames, control_hz FROM recordings ORDER BY id").fetchall()
-        return {r[0]: {"path": self._resolve(r[1]), "frames": r[2], "control_hz": r[3]} for r in rows}
+            rows = conn.execute(f"SELECT {_RECORDING_COLUMNS} FROM recordings ORDER BY id").fetchall()
+        return {r[1]: {"path": self._resolve(r[2]), "frames": r[3], "control_hz": r[4]} for r in rows
+                if self._recording_problem(r) is None}
+
+    def _recording_problem(self, row: tuple) -> str | None:
+        """What in a recordings row (as _RECORDING_COLUMNS lists them) cannot be a recording's, None if it is one."""
+        _, recording_id, path, frames, control_hz = row
+        if not isinstance(recording_id, str):
+            return f"its id is {_what(recording_id)}, not text"
+        if not isinstance(path, str):
+            return f"its path is {_what(path)}, not a path"
+        if not _whole(frames) or frames < 0:
+            return f"its frame count is {_what(frames)}, not a number of frames"
+        if not isinstance(control_hz, int | float) or not 0 < control_hz < math.inf:
+            return f"its control rate is {_what(control_hz)}, not a rate in Hz"
+        # the stored path is the database folder's: it may only name a file in that folder
+        problem = outside_problem(self.path.parent / path, self.path.parent)
+        return None if problem is None else f'its path "{terminal_text(path)}" is {problem}'
+
+    def unreadable(self) -> list[str]:
+        """Each row that recordings() and windows() leave out (another tool wrote it: bytes as text, a NULL, a word
+        for a frame, a path out of the folder), named with why and how to fix it; the rows are left as they are."""
+        fix = f"fix or delete the row with `sqlite3 {self.path}`"
+        with self._connect() as conn:
+            recordings = conn.execute(f"SELECT {_RECORDING_COLUMNS} FROM recordings ORDER BY rowid").fetchall()
+            windows = conn.execute(f"SELECT {_WINDOW_COLUMNS} FROM windows ORDER BY id").fetchall()
+        out = []
+        for row in recordings:
+            problem = self._recording_problem(row)
+            if problem is not None:
+                name = f"recording {terminal_text(row[1])}" if isinstance(row[1], str) else f"recording row {row[0]}"
+                out.append(f"{name} in {self.path}: {problem}; {fix}")
+        for row in windows:
+            problem = _window_problem(row)
+            if problem is not None:
+                out.append(f"annotation {row[0]} (recording {_recording_name(row[1])}) in {self.path}: {problem}; {fix}")
+        return out
 
     # ---------------------------------------------------------------- windows
     def _validate(self, conn: sqlite3.Connection, recording_id: str, start: int, end: int, text: str,
-                  source: str) -> str:
+                  task: str | None, source: str) -> str:
+        """The window's text as stored; AnnotationError says what to change."""
         row = conn.execute("SELECT frames FROM recordings WHERE id = ?", (recording_id,)).fetchone()
         if row is None:
             raise AnnotationError(f"unknown recording {recording_id!r}: open or register it before annotating")
         frames = row[0]
+        if not _whole(frames):
+            raise AnnotationError(f"recording {recording_id!r} in {self.path} has a frame count of {_what(frames)}; "
+                                  "open it again to register it anew")
         if not (isinstance(start, int | np.integer) and isinstance(end, int | np.integer)):
             raise AnnotationError("start and end must be whole frame numbers")
         if not 0 <= start < end <= frames - 1:
@@ -201,6 +308,15 @@ class AnnotationStore:
             text = clean_instruction(text)
         except ValueError as exc:
             raise AnnotationError(f"{exc}: describe what happens in the window") from None
+        problem = text_problem(text)
+        if problem is not None:  # NUL, a bidi override: text that would read as other text than it is
+            raise AnnotationError(f"the instruction cannot be saved: {problem}")
+        if task is not None:
+            if not isinstance(task, str):
+                raise AnnotationError(f"a task name is text, not {type(task).__name__}")
+            problem = text_problem(task)
+            if problem is not None:
+                raise AnnotationError(f'the task name "{terminal_text(task)}" cannot be saved: {problem}')
         if source not in SOURCES:
             raise AnnotationError(f"source must be one of {SOURCES}")
         return text
@@ -212,7 +328,7 @@ class AnnotationStore:
         with self._connect() as conn:
             conn.execute("BEGIN IMMEDIATE")
             try:
-                text = self._validate(conn, recording_id, start_frame, end_frame, text, source)
+                text = self._validate(conn, recording_id, start_frame, end_frame, text, task, source)
                 cursor = conn.execute(
                     "INSERT INTO windows (recording_id, start_frame, end_frame, text, task, source, created, updated)"
                     " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
@@ -228,9 +344,13 @@ class AnnotationStore:
         if conn is None:
             with self._connect() as own:
                 return self.get(window_id, own)
-        row = conn.execute("SELECT * FROM windows WHERE id = ?", (window_id,)).fetchone()
+        row = conn.execute(f"SELECT {_WINDOW_COLUMNS} FROM windows WHERE id = ?", (window_id,)).fetchone()
         if row is None:
             raise AnnotationError(f"there is no annotation with id {window_id} (deleted?)")
+        problem = _window_problem(row)
+        if problem is not None:
+            raise AnnotationError(f"annotation {window_id} in {self.path} cannot be read: {problem}; delete it and "
+                                  "annotate the window again")
         return Window(*row)
 
     def update(self, window_id: int, *, start_frame: int | None = None, end_frame: int | None = None,
@@ -242,11 +362,12 @@ class AnnotationStore:
                 old = self.get(window_id, conn)
                 start = old.start_frame if start_frame is None else start_frame
                 end = old.end_frame if end_frame is None else end_frame
+                new_task = old.task if task is None else task
                 new_text = self._validate(conn, old.recording_id, start, end, old.text if text is None else text,
-                                          old.source)
+                                          new_task, old.source)
                 conn.execute(
                     "UPDATE windows SET start_frame=?, end_frame=?, text=?, task=?, updated=? WHERE id=?",
-                    (int(start), int(end), new_text, old.task if task is None else task, time.time(), window_id),
+                    (int(start), int(end), new_text, new_task, time.time(), window_id),
                 )
                 conn.execute("COMMIT")
             except BaseException:
@@ -260,7 +381,9 @@ class AnnotationStore:
                 raise AnnotationError(f"there is no annotation with id {window_id} (already deleted?)")
 
     def windows(self, recording_id: str | None = None, source: str | None = None) -> list[Window]:
-        query, args = "SELECT * FROM windows", []
+        """The windows (of one recording, of one source), in order; rows that are not a window's are left out
+        (unreadable() names them)."""
+        query, args = f"SELECT {_WINDOW_COLUMNS} FROM windows", []
         conditions = []
         if recording_id is not None:
             conditions.append("recording_id = ?")
@@ -271,7 +394,8 @@ class AnnotationStore:
         if conditions:
             query += " WHERE " + " AND ".join(conditions)
         with self._connect() as conn:
-            return [Window(*r) for r in conn.execute(query + " ORDER BY recording_id, start_frame, id", args)]
+            rows = conn.execute(query + " ORDER BY recording_id, start_frame, id", args).fetchall()
+        return [Window(*r) for r in rows if _window_problem(r) is None]
 
     # ---------------------------------------------------------------- statistics and export
     def coverage(self, recording_id: str | None = None, tasks: Iterable[str] = ()) -> dict:
