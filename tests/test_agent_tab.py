@@ -25,6 +25,7 @@ from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 from hulc2_app.ui.agent import AgentController
 from hulc2_app.ui.agent_tab import chain_table, models_text, plan_steps_table, plan_table, status_text
 from hulc2_app.ui.controller import AppController, UserError
+from hulc2_app.ui.images import code
 from hulc2_app.ui.judge import TaskJudge
 from hulc2_app.ui.models import ModelsController
 from hulc2_app.ui.plan_run import EditedPlanner, backend_text, edited_plan, plan_text
@@ -79,7 +80,7 @@ def test_the_expert_does_a_task_and_the_oracle_says_so(app):
     assert 0 < status["steps"] < status["budget"] and status["approach_steps"] == 0
     assert app.teleop.loop.source_name == "teleop"
     text = status_text(status)
-    assert "</span> **success: the oracle saw" in text and "judged by the oracle as `turn_on_red_light`" in text
+    assert "</span> **success\\: the oracle saw" in text and "judged by the oracle as `turn_on_red_light`" in text
 
 
 def test_hulc2_approaches_then_hands_over_to_the_policy_and_records_the_run(app):
@@ -242,7 +243,7 @@ def test_an_abstract_instruction_is_planned_edited_and_carried_out_subtask_by_su
     edited = "push_button('red')\nopen_drawer()  # and the drawer\n"
     checked = agent.check_plan(edited)
     assert [s.task for s in checked.steps] == ["turn_off_red_light", "open_drawer"]
-    assert "| 2 | `open_drawer()` | open_drawer | open the drawer |" in plan_steps_table(checked)
+    assert f"| 2 | {code('open_drawer()')} | open\\_drawer | open the drawer |" in plan_steps_table(checked)
     started = agent.run_plan(edited, record=True)
     assert started.backend == "edited"
     wait_for(lambda: (agent.status()["plan"] or {}).get("rows", [{}])[0].get("result") == "running",
@@ -334,7 +335,7 @@ def test_the_language_model_backend_is_shown_from_the_environment_without_its_ke
     monkeypatch.setenv("HULC2_LLM_MODEL", "tiny-planner")
     monkeypatch.setenv("HULC2_LLM_API_KEY", "sk-very-secret")
     shown = backend_text("openai")
-    assert "tiny-planner" in shown and "http://127.0.0.1:9/v1" in shown and "key set" in shown
+    assert code("tiny-planner") in shown and code("http://127.0.0.1:9/v1") in shown and "key set" in shown
     assert "secret" not in shown
     assert backend_text("offline") == "the built-in planner (no model needed)"
 

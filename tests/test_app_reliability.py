@@ -1,21 +1,41 @@
 """The app and the batch commands under damaged files, failing stops and a busy machine."""
 
+import json
+import os
 import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import free_port, wait_for
 from test_recovery import _flipped
+from test_shown_text import crafted_recording
 
 from hulc2_app.annotate.auto import auto_annotate
 from hulc2_app.annotate.labels import extract_all
 from hulc2_app.annotate.store import AnnotationStore
+from hulc2_app.config import FOLDERS
+from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording, inspect
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.tasks.play import scripted_play
+from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.controller import AppController, UserError
+from hulc2_app.ui.data_panel import DataFacts
+from hulc2_app.ui.models import ModelsController
+from hulc2_app.ui.train_job import KINDS
+from hulc2_app.ui.train_tab import runs_markdown
+
+DEMOS = Path(__file__).parents[1] / "models"
+# metrics.json as a crash, an editor or another program could leave it (each with both kinds' figures where it has any)
+DAMAGED_METRICS = {
+    "text": '{"val_pixel_error": "abc", "val_depth_error_m": 0.01, "val_nll": "abc", "val_gripper_accuracy": 0.9}',
+    "other-keys": '{"x": 1}',
+    "not-json": "{not json",
+    "a-list": "[1, 2]",
+    "nan": '{"val_pixel_error": NaN, "val_depth_error_m": 0.01, "val_nll": NaN, "val_gripper_accuracy": 0.9}',
+}
 
 
 @pytest.fixture(scope="module")
@@ -117,3 +137,120 @@ def test_the_app_starts_beside_bad_unfinished_files(tmp_path, second):
         assert any(r.summary.path.endswith("cut.mcap") for r in c.recordings.recordings())
     finally:
         c.close()
+
+
+# ---------------------------------------------------------------- files the app cannot use
+class Browser:
+    """What a client handle gets from a tab: its notifications."""
+
+    def __init__(self) -> None:
+        self.notifications: list[tuple[str, str]] = []
+
+    def add_notification(self, title: str, body: str, **_) -> None:
+        self.notifications.append((title, body))
+
+
+def _run_copy(demo: str, folder: Path) -> Path:
+    """A run folder with the demo's files, its weights linked (never written: only metrics and config are edited)."""
+    shutil.copytree(DEMOS / demo, folder, ignore=shutil.ignore_patterns("model.pt"))
+    os.symlink(DEMOS / demo / "model.pt", folder / "model.pt")
+    return folder
+
+
+def _models_with_damaged_files(folder: Path) -> Path:
+    """A models folder with the demo affordance run and policy ("good", "good-policy"), copies of each with a
+    damaged metrics.json, and a policy whose config.json asks for a model no machine could build."""
+    models = folder / "models"
+    _run_copy("demo-affordance", models / "good")
+    _run_copy("demo-policy", models / "good-policy")
+    for name, text in DAMAGED_METRICS.items():
+        (_run_copy("demo-affordance", models / name) / "metrics.json").write_text(text)
+        (_run_copy("demo-policy", models / f"{name}-policy") / "metrics.json").write_text(text)
+    huge = _run_copy("demo-policy", models / "huge-policy")
+    config = json.loads((huge / "config.json").read_text())
+    (huge / "config.json").write_text(json.dumps({**config, "model": {**config["model"], "d_model": 2**31}}))
+    return models
+
+
+def test_damaged_run_files_make_their_run_unusable_and_the_rest_goes_on(tmp_path):
+    models = _models_with_damaged_files(tmp_path)
+    controller = ModelsController(models, tmp_path / "recordings", AnnotationStore(tmp_path / "annotations.sqlite3"))
+    try:
+        for kind, good in (("affordance", "good"), ("policy", "good-policy")):
+            runs = controller.runs(kind)
+            damaged = [r for r in runs if r.name != good]
+            assert len(damaged) == len(DAMAGED_METRICS) + (kind == "policy") and not any(r.usable for r in damaged)
+            for run in damaged:
+                assert str(run.path / ("config.json" if run.name == "huge-policy" else "metrics.json")) in run.problem
+                assert "(unusable)" in run.label
+            assert controller.active_run(kind).name == good and controller.active_reason(kind) == "the only usable run"
+            table = runs_markdown(KINDS[kind], runs, controller.active_run(kind), controller.active_reason(kind))
+            assert table.count("unusable: ") == len(damaged)
+        huge = next(r for r in controller.runs("policy") if r.name == "huge-policy")
+        assert "describes a policy this version cannot build" in huge.problem
+    finally:
+        controller.close()
+
+
+def test_the_app_starts_beside_recordings_and_runs_it_cannot_use(physics_env, tmp_path):
+    """Files edited or made elsewhere: each one that cannot be opened is named with why when chosen and marked in the
+    list, the others open (an event that is not JSON is left out), and no byte of any file changes."""
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    bad = {"z-start": {"start_ns": "abc"}, "y-cameras": {"cameras": "{not json"},
+           "x-no-state": {"drop": (schemas.SIM_STATE,)}}  # the newest first in the list: opened at start
+    for name, changes in bad.items():
+        crafted_recording(folder, name, physics_env, **changes)
+    crafted_recording(folder, "b-events", physics_env, frames=20, events=(b"{not json", b"[1, 2]"))
+    good = crafted_recording(folder, "a-good", physics_env, frames=20)
+    before = {p: p.read_bytes() for p in folder.glob("*.mcap")}
+    app = App(ServeConfig(port=free_port(), recordings=str(folder), models=str(_models_with_damaged_files(tmp_path)),
+                          view_meshes="low"))
+    try:
+        tab, browser = app.recordings, Browser()
+        assert not tab.controller.recording_open, "the newest could not be opened at start; nothing else was"
+        for name in (*bad, "b-events", "a-good"):
+            label = next(label for label, row in tab.rows.items() if Path(row.summary.path).stem == name)
+            with tab._quietly():
+                tab.choice.value = label
+            tab._open(browser)
+            if name in bad:
+                title, body = browser.notifications.pop()
+                assert title == "Cannot do that" and f"{name}.mcap" in body, body
+            else:
+                assert not browser.notifications and tab.controller.opened.path.stem == name
+        assert tab.controller.opened.path == good
+        rows = {Path(row.summary.path).stem: row for row in tab.controller.recordings()}
+        assert all(rows[name].summary.damaged and "[damaged]" in rows[name].label for name in bad)
+        assert not rows["a-good"].summary.damaged and not rows["b-events"].summary.damaged
+        assert {p: p.read_bytes() for p in before} == before
+        assert app.train.table._markdown.count("unusable: ") == len(DAMAGED_METRICS)
+    finally:
+        app.close()
+
+
+def _saved(save, path: Path, *args, **arrays) -> bytes:
+    """The bytes numpy writes for the arrays (save: np.save or np.savez)."""
+    save(path, *args, **arrays)
+    return path.read_bytes()
+
+
+def test_a_labels_file_that_is_not_ours_is_as_if_there_were_none(physics_env, tmp_path):
+    """The Train tab's data panel reads the labels file at start-up: an empty, cut or foreign one must not stop it."""
+    crafted_recording(tmp_path, "one", physics_env)
+    store = AnnotationStore(tmp_path / "annotations.sqlite3")
+    with Recording(tmp_path / "one.mcap") as recording:
+        store.register_recording(recording.recording_id, recording.path, len(recording), recording.control_hz)
+        store.add(recording.recording_id, 0, 2, "open the drawer", task="open_drawer")
+    labels, scratch = FOLDERS.labels_path(tmp_path), tmp_path / "scratch.npz"
+    good = _saved(np.savez, scratch, recording_id=np.array(["one"]), task=np.array(["open_drawer"]))
+    bad = {"empty": b"", "cut short": good[:200], "an .npy": _saved(np.save, tmp_path / "scratch.npy", np.zeros(3)),
+           "rows that do not pair": _saved(np.savez, scratch, recording_id=np.array(["one", "two"]), task=np.array(["x"])),
+           "no rows": _saved(np.savez, scratch, recording_id=np.array("one"), task=np.array("x"))}
+    facts = DataFacts(tmp_path, store)
+    labels.write_bytes(good)
+    assert facts.summary().labelled_per_task == {"open_drawer": 1}
+    for name, data in bad.items():
+        labels.write_bytes(data)
+        os.utime(labels, ns=(time.time_ns(), time.time_ns()))  # a new version even within the clock's resolution
+        assert facts.summary().labelled_per_task is None, name

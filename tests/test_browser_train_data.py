@@ -34,9 +34,9 @@ def test_the_panel_flags_tasks_without_or_with_few_labels():
                                                             "turn_on_red_light": 1}, {"lift_red_block_table": 60,
                                                                                       "turn_on_red_light": 4}, 0)
     text = data_markdown(summary)
-    assert "**Ready: 2 of 3 annotated tasks have labels**; missing: open_drawer" in text
-    assert "few (under 30 frames): turn_on_red_light" in text
-    assert "| open_drawer | 2 | 0 **none** |" in text and "| turn_on_red_light | 1 | 4 **few** |" in text
+    assert "**Ready: 2 of 3 annotated tasks have labels**; missing: open\\_drawer" in text  # task names as text
+    assert "few (under 30 frames): turn\\_on\\_red\\_light" in text
+    assert "| open\\_drawer | 2 | 0 **none** |" in text and "| turn\\_on\\_red\\_light | 1 | 4 **few** |" in text
     assert "6 windows annotated, 40% of CALVIN's 1% of frames" in text  # 6 windows in 1500 frames: 0.4%
 
 

@@ -34,6 +34,14 @@ def test_events_become_task_spans_and_gripper_closures():
     assert closed == [(10, 40), (150, 299)], "a gripper still closed at the end stays closed to the last frame"
 
 
+def test_events_of_another_shape_are_left_out():
+    """A file from elsewhere may hold any JSON as an event: what is not one of this app's is left out, never raised."""
+    odd = [[1, 2], "text", None, {"kind": "task"}, {"frame": "abc", "kind": "gripper_close"}, {"frame": None},
+           {"frame": 5, "kind": "task", "end_frame": "x"}, {"frame": True, "kind": "gripper_close"},
+           {"frame": 3, "kind": "task", "start_frame": [0]}, {"frame": 2.5, "kind": "gripper_open"}]
+    assert timeline.event_marks([*odd, *EVENTS], 300) == timeline.event_marks(EVENTS, 300)
+
+
 def test_each_mark_is_drawn_in_its_row_at_its_frames():
     tasks, closed = timeline.event_marks(EVENTS, 300)
     marks = Marks(300, tasks, closed, annotations=[(30, 59)], window=(120, 167), cursor=250)

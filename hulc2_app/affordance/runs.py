@@ -7,12 +7,14 @@ models/active.json names the run the app predicts with (its "affordance" key; th
 and the file, training/run_folder.py RunKind); without a choice the usable run with the best kept
 evaluation is active, so a new run never replaces a better one unless the user chooses it. A
 run is usable when its model.pt is a plain tensor file (never unpickled freely: a file with code in it is
-refused, its code never run) whose weights fit the model config.json describes.
+refused, its code never run) whose weights fit the model config.json describes, and its metrics.json, if it
+has one, holds the figures the runs are listed by.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import pickle
 from pathlib import Path
 
@@ -21,11 +23,12 @@ import torch
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunKind, write_atomically
+from hulc2_app.training.run_folder import BEST, CONFIG, WEIGHTS, RunKind, read_json, write_atomically
 from hulc2_app.training.run_folder import Run as Run  # an affordance run is the shared Run
 
 FORMAT_VERSION = 1
 KIND = "affordance"  # config.json's "kind": models/ also holds policies and their encoders
+FIGURES = ("val_pixel_error", "val_depth_error_m")  # what the runs list says of a kept evaluation (summary)
 
 
 class CheckpointError(Hulc2Error, RuntimeError):
@@ -114,18 +117,44 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
 
 def check_run(folder: str | Path) -> dict:
     """A run's config, once everything predicting needs is known to load: the config, the model it
-    describes and weights that fit it (shapes only)."""
+    describes, weights that fit it (shapes only) and a kept evaluation that can be listed."""
     folder = Path(folder)
     meta = read_config(folder)
     with torch.device("meta"):
         model = build_model(meta, folder)
     check_weights(model, folder / WEIGHTS)
+    check_kept(folder, FIGURES)
     return meta
+
+
+def _is_number(value: object) -> bool:
+    """A finite int or float from a JSON file (a bool is no figure)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_kept(folder: str | Path, figures: tuple[str, ...]) -> None:
+    """CheckpointError unless the run's metrics.json, when it has one, is a JSON object with a finite number for
+    each of the figures its kind lists runs by (a damaged one cannot be listed or ranked)."""
+    path = Path(folder) / BEST
+    if not path.exists():
+        return  # never evaluated: usable, listed last
+    best = read_json(path)
+    missing = figures if best is None else [key for key in figures if not _is_number(best.get(key))]
+    if missing:
+        what = ("is not a JSON object (damaged?)" if best is None else
+                f"holds no finite number for {', '.join(missing)} (damaged, or the training diverged)")
+        raise CheckpointError(f"{path} {what}; retrain the run, or delete that file to use it as never evaluated")
+
+
+def kept_figure(best: dict, key: str, scale: float = 1.0, decimals: int = 1) -> str:
+    """One figure of a kept evaluation for the runs list; "?" where metrics.json has no finite number for it."""
+    value = best.get(key)
+    return f"{value * scale:.{decimals}f}" if _is_number(value) else "?"
 
 
 def summary(best: dict) -> str:
     """A kept evaluation in words, as the runs list shows it."""
-    return f"{best['val_pixel_error']:.1f} px  {100 * best['val_depth_error_m']:.1f} cm"
+    return f"{kept_figure(best, 'val_pixel_error')} px  {kept_figure(best, 'val_depth_error_m', 100)} cm"
 
 
 # runs from before config.json had a kind are affordance runs

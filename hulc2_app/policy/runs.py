@@ -11,27 +11,36 @@ from pathlib import Path
 
 import torch
 
-from hulc2_app.affordance.runs import CheckpointError, check_weights
+from hulc2_app.affordance.runs import CheckpointError, check_kept, check_weights, kept_figure
 from hulc2_app.policy.checkpoint import KIND, model_config, read_config
 from hulc2_app.policy.model import PolicyModel
-from hulc2_app.training.run_folder import WEIGHTS, Run, RunKind
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, Run, RunKind
+
+FIGURES = ("val_nll", "val_gripper_accuracy")  # what the runs list says of a kept validation (summary)
 
 
 def check_policy(folder: str | Path) -> dict:
-    """A policy run's config.json once the run is known to load: this version's format, a model it can build
-    and weights that fit it (names and shapes, built on the meta device: no weights copied)."""
+    """A policy run's config.json once the run is known to load: this version's format, a model it can build,
+    weights that fit it (names and shapes, built on the meta device: no weights copied) and a kept validation
+    that can be listed."""
     folder = Path(folder)
     meta = read_config(folder)
     config = model_config(meta, folder)
-    with torch.device("meta"):
-        model = PolicyModel(config)
+    try:
+        with torch.device("meta"):
+            model = PolicyModel(config)
+    except Exception as exc:  # noqa: BLE001 - config.json's sizes reach torch's constructors, which refuse one out of
+        # range in many ways (ValueError, TypeError, RuntimeError: an overflowing size)
+        raise CheckpointError(f"{folder / CONFIG} describes a policy this version cannot build ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''}); train the policy again") from None
     check_weights(model, folder / WEIGHTS)
+    check_kept(folder, FIGURES)
     return meta
 
 
 def summary(best: dict) -> str:
     """A kept validation in words: the action NLL per frame and the gripper accuracy."""
-    return f"{best['val_nll']:.1f} nats  {100 * best['val_gripper_accuracy']:.0f}% gripper"
+    return f"{kept_figure(best, 'val_nll')} nats  {kept_figure(best, 'val_gripper_accuracy', 100, 0)}% gripper"
 
 
 RUNS = RunKind(KIND, check_policy, CheckpointError, summary, score="val_nll")

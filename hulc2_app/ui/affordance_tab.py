@@ -17,8 +17,9 @@ import viser
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.ui.controller import AffordanceView, AppController
 from hulc2_app.ui.errors import UserError, notify_error
-from hulc2_app.ui.images import PREDICTION_COLOR, captioned, enlarge, heat_overlay, mark, side_by_side
+from hulc2_app.ui.images import PREDICTION_COLOR, captioned, code, enlarge, heat_overlay, mark, side_by_side
 from hulc2_app.ui.scene_view import as_tuple
+from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import figure, plus_minus
 
 SOURCES = ("Live camera", "Recorded frame (Recordings tab)")
@@ -45,10 +46,11 @@ def compared(views: list[AffordanceView], overlay: bool = True) -> np.ndarray:
 
 def result_text(view: AffordanceView) -> str:
     """The prediction in words: instruction, frame and model, pixel and peak, depth with its uncertainty, 3D
-    point, and the label's errors on a labelled recorded frame."""
+    point, and the label's errors on a labelled recorded frame (the instruction typed and the run's folder name
+    as text)."""
     p = view.prediction
     where = "the live camera" if view.frame is None else f"frame {view.frame}"
-    lines = [f"**{view.text}** on {where} · model `{view.run.name}`",
+    lines = [f"**{markdown_text(view.text)}** on {where} · model {code(view.run.name)}",
              f"- pixel (u, v) = ({p.pixel[0]:.0f}, {p.pixel[1]:.0f}) · peak {100 * float(p.heatmap.max()):.2f}%",
              f"- depth {plus_minus(100 * p.depth, 100 * p.sigma, 'cm')}",
              f"- point ({p.world[0]:.3f}, {p.world[1]:.3f}, {p.world[2]:.3f}) m"]
@@ -119,7 +121,7 @@ class AffordanceTab:
             views = self.controller.predict_affordances(self._texts(), self._frame())
         except Hulc2Error as exc:
             if quiet:
-                self.result.content = f"**Cannot predict:** {exc}"
+                self.result.content = f"**Cannot predict:** {markdown_text(exc)}"
             else:
                 notify_error(client, exc)
             return
@@ -154,7 +156,7 @@ class AffordanceTab:
             try:
                 self.show(*self.controller.predict_affordances(self._texts(), None))
             except Hulc2Error as exc:
-                self.result.content = f"**Cannot predict:** {exc}"
+                self.result.content = f"**Cannot predict:** {markdown_text(exc)}"
                 stop.wait(2.0)
 
     def close(self) -> None:

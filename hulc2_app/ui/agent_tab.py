@@ -25,11 +25,12 @@ from hulc2_app.language import clean_instruction
 from hulc2_app.tasks.catalog import CATALOG
 from hulc2_app.training.settings import form_items
 from hulc2_app.ui.agent import AgentController
-from hulc2_app.ui.errors import notify_error
-from hulc2_app.ui.images import BLUE, GREEN, GREY, ORANGE, PREDICTION_COLOR, RED, dot, heat_overlay, mark
+from hulc2_app.ui.errors import UserError, notify_error
+from hulc2_app.ui.images import BLUE, GREEN, GREY, ORANGE, PREDICTION_COLOR, RED, code, dot, heat_overlay, mark
 from hulc2_app.ui.plan_run import backend_text, plan_text
 from hulc2_app.ui.scene_view import as_tuple
 from hulc2_app.ui.train_tab import add_form_field
+from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import plural, plus_minus
 
 SUGGEST = "(a catalog wording)"
@@ -43,24 +44,25 @@ RESULTS = {"success": f"{dot(GREEN)} success", "budget": f"{dot(RED)} out of ste
 
 
 def models_text(status: dict) -> str:
-    """The chosen agent and the checkpoints it acts with, by name."""
+    """The chosen agent and the checkpoints it acts with, by name (run folders' names: as text)."""
     if not status["models"]:
         return f"**{status['kind']}**: the scripted skills (needs no model; the ceiling)"
-    parts = [f"{what} `{name}`" if name else f"{what}: none (train one or choose one in the Train tab)"
+    parts = [f"{what} {code(name)}" if name else f"{what}: none (train one or choose one in the Train tab)"
              for what, name in status["models"].items()]
     return f"**{status['kind']}** acts with " + " · ".join(parts)
 
 
 def status_text(status: dict) -> str:
-    """The run's live state: instruction, phase, steps against the budget, prediction, verdict, recording."""
+    """The run's live state: instruction, phase, steps against the budget, prediction, verdict, recording (what
+    the user typed and the errors, which quote files and models, as text)."""
     lines = []
     if status["loading"]:
-        lines.append(f"{dot(GREY)} {status['loading']}")
+        lines.append(f"{dot(GREY)} {markdown_text(status['loading'])}")
     if status["load_error"]:
-        lines.append(f"{dot(ORANGE)} {status['load_error']}")
+        lines.append(f"{dot(ORANGE)} {markdown_text(status['load_error'])}")
     if status["instruction"] is None:
         return "\n\n".join(lines or ["Type an instruction and press Run."])
-    lines.append(f"**{status['instruction']}** · judged by the oracle as `{status['judged']['task']}`")
+    lines.append(f"**{markdown_text(status['instruction'])}** · judged by the oracle as `{status['judged']['task']}`")
     phase = f"phase **{status['phase']}**" if status["phase"] else "phase -"
     steps = f"step {status['steps']} / {status['budget']}"
     if status["approach_steps"]:
@@ -73,16 +75,16 @@ def status_text(status: dict) -> str:
         if p.get("warning"):
             lines.append(f"**Warning:** {p['warning']}")
     if status["verdict"] is not None:
-        lines.append(f"{dot(GREEN if status['verdict']['success'] else RED)} **{status['verdict']['text']}**")
+        lines.append(f"{dot(GREEN if status['verdict']['success'] else RED)} **{markdown_text(status['verdict']['text'])}**")
     if status["chain"] and not status["running"]:
         lines.append(f"chain (seed {status['seed']}): {status['completed']} of {len(status['chain'])} in a row")
     recording = status["recording"]
     if recording["frames"] is not None:
         lines.append(f"{dot(RED)} recording · {plural(recording['frames'], 'frame')}")
     if recording["saved"]:
-        lines.append(f"recording saved: `{recording['saved'].rsplit('/', 1)[-1]}` (Recordings tab)")
+        lines.append(f"recording saved: {code(recording['saved'].rsplit('/', 1)[-1])} (Recordings tab)")
     if recording["failure"]:
-        lines.append(f"{dot(ORANGE)} {recording['failure']}")
+        lines.append(f"{dot(ORANGE)} {markdown_text(recording['failure'])}")
     return "\n\n".join(lines)
 
 
@@ -93,43 +95,50 @@ def chain_table(rows: list[dict]) -> str:
     lines = ["| # | instruction | result | steps |", "|---|---|---|---|"]
     for i, row in enumerate(rows, 1):
         steps = f"{row['steps']}" + (f" (+{row['approach_steps']})" if row["approach_steps"] else "")
-        lines.append(f"| {i} | {row['instruction']} | {RESULTS.get(row['result'], row['result'])} | {steps} |")
+        lines.append(f"| {i} | {markdown_text(row['instruction'])} | {_result(row['result'])} | {steps} |")
     return "\n".join(lines)
 
 
 def plan_steps_table(plan: Plan) -> str:
-    """The plan box's calls as they would run from the scene now: each call's catalog subtask and wording."""
+    """The plan box's calls as they would run from the scene now: each call's catalog subtask and wording (the
+    planner's text: as text)."""
     if not plan.steps:
-        return "nothing to do: " + ("; ".join(plan.skipped) + " already" if plan.skipped else "no calls")
+        return "nothing to do: " + ("; ".join(map(code, plan.skipped)) + " already" if plan.skipped else "no calls")
     lines = ["| # | call | subtask | instruction |", "|---|---|---|---|"]
-    lines += [f"| {i} | `{s.call}` | {s.task} | {s.instruction} |" for i, s in enumerate(plan.steps, 1)]
+    lines += [f"| {i} | {code(s.call)} | {markdown_text(s.task)} | {markdown_text(s.instruction)} |"
+              for i, s in enumerate(plan.steps, 1)]
     if plan.skipped:
-        lines.append(f"\nskipped (holds already): {', '.join(f'`{c}`' for c in plan.skipped)}")
+        lines.append(f"\nskipped (holds already): {', '.join(map(code, plan.skipped))}")
     return "\n".join(lines)
 
 
 def plan_table(plan: dict | None) -> str:
     """A plan run's attempts as rows (instruction, verdict, steps, a retry's mark), the replans where they came,
-    and how it ended."""
+    and how it ended (the instruction typed, the planner's lines and reasons, and errors: as text)."""
     if plan is None:
         return ""
     replans = {}
     for replan in plan["replans"]:
-        replans.setdefault(replan["after"], []).append(replan["why"])
-    lines = [f"plan for **{plan['instruction']}** ({'edited' if plan['edited'] else plan['backend']})", "",
-             "| # | call | instruction | result | steps |", "|---|---|---|---|---|"]
+        replans.setdefault(replan["after"], []).append(markdown_text(replan["why"]))
+    lines = [f"plan for **{markdown_text(plan['instruction'])}** ({'edited' if plan['edited'] else plan['backend']})",
+             "", "| # | call | instruction | result | steps |", "|---|---|---|---|---|"]
     for i, row in enumerate(plan["rows"]):
         lines += [f"| ↻ | replanned | {why} | | |" for why in replans.get(i, [])]
         steps = f"{row['steps']}" + (f" (+{row['approach_steps']})" if row["approach_steps"] else "")
         mark = f" (retry {row['retry']})" if row["retry"] else ""
-        lines.append(f"| {i + 1} | `{row['call']}` | {row['instruction']}{mark} | "
-                     f"{RESULTS.get(row['result'], row['result'])} | {steps} |")
+        lines.append(f"| {i + 1} | {code(row['call'])} | {markdown_text(row['instruction'])}{mark} | "
+                     f"{_result(row['result'])} | {steps} |")
     lines += [f"| ↻ | replanned | {why} | | |" for why in replans.get(len(plan["rows"]), [])]
     if plan["done"]:
         lines += ["", f"{dot(GREEN)} **done: every subtask succeeded**"]
     elif plan["stopped"]:
-        lines += ["", f"{dot(RED)} **{plan['stopped']}**"]
+        lines += ["", f"{dot(RED)} **{markdown_text(plan['stopped'])}**"]
     return "\n".join(lines)
+
+
+def _result(result: str) -> str:
+    """A subtask's result with its status dot; one this tab does not know, as text."""
+    return RESULTS.get(result, markdown_text(result))
 
 
 def overlay(rgb: np.ndarray, prediction, target) -> np.ndarray:
@@ -166,8 +175,9 @@ class AgentTab:
             self.backend = server.gui.add_dropdown("Planner", options=BACKENDS, initial_value="offline")
             self.backend.on_update(lambda event: self._show_backend())
             self.backend_info = server.gui.add_markdown(backend_text("offline"))
-            plan = server.gui.add_button("Plan it")
-            plan.on_click(lambda event: self._later(self._plan, event.client))
+            self._planning = threading.Lock()  # held from a "Plan it" press until its plan is shown
+            self.plan_button = server.gui.add_button("Plan it")
+            self.plan_button.on_click(lambda event: self._plan_pressed(event.client))
             self.plan_box = server.gui.add_text("Skill calls", initial_value="", multiline=True,
                                                 hint="one skill call a line; edit, then Run plan")
             self.plan_box.on_update(lambda event: self._later(self._check_plan, None))
@@ -225,10 +235,10 @@ class AgentTab:
                 return  # typed on since
             try:
                 judged = self.controller.judge.judge(clean_instruction(text), task)
-                self.judged.content = f"judged by the oracle as: **{judged.describe()}**" + (
+                self.judged.content = f"judged by the oracle as: **{markdown_text(judged.describe())}**" + (
                     " · more than one task? **Plan it** (below) into subtasks" if judged.how == "nearest" else "")
             except (Hulc2Error, ValueError) as exc:
-                self.judged.content = f"cannot judge this instruction: {exc}"
+                self.judged.content = f"cannot judge this instruction: {markdown_text(exc)}"
             if load and not self.controller.running:
                 self.controller.prepare()
 
@@ -243,20 +253,31 @@ class AgentTab:
         try:
             self.backend_info.content = backend_text(self.backend.value)
         except Hulc2Error as exc:
-            self.backend_info.content = f"{dot(ORANGE)} {exc}"
+            self.backend_info.content = f"{dot(ORANGE)} {markdown_text(exc)}"
 
     def _later(self, work, client) -> None:
         """Planning, checking and starting a plan off viser's thread (a language model may take seconds)."""
         threading.Thread(target=work, args=(client,), name="agent-plan-ui", daemon=True).start()
 
+    def _plan_pressed(self, client) -> None:
+        """One plan at a time (a language model may take a minute): a press while one is made is refused with a
+        note, and the lock is held until that plan is in the box, so an older answer never replaces a newer plan."""
+        if not self._planning.acquire(blocking=False):
+            notify_error(client, UserError("a plan is being made; wait for it to show, then press Plan it again"))
+            return
+        self.plan_button.disabled = True
+        self._later(self._plan, client)
+
     def _plan(self, client) -> None:
         try:
             plan = self.controller.plan(self.text.value, self.backend.value)
+            self.plan_box.value = plan_text(plan)
+            self.plan_steps.content = plan_steps_table(plan)
         except Hulc2Error as exc:
             notify_error(client, exc)
-            return
-        self.plan_box.value = plan_text(plan)
-        self.plan_steps.content = plan_steps_table(plan)
+        finally:
+            self.plan_button.disabled = False
+            self._planning.release()
 
     def _check_plan(self, client) -> None:
         text = self.plan_box.value
@@ -266,7 +287,7 @@ class AgentTab:
         try:
             shown = plan_steps_table(self.controller.check_plan(text))
         except Hulc2Error as exc:
-            shown = f"{dot(ORANGE)} {exc}"
+            shown = f"{dot(ORANGE)} {markdown_text(exc)}"
         if text == self.plan_box.value:  # not typed on since
             self.plan_steps.content = shown
 

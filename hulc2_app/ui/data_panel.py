@@ -19,6 +19,7 @@ from hulc2_app.config import DATA, FOLDERS
 from hulc2_app.files import file_key
 from hulc2_app.record.reader import RecordingSummary, inspect
 from hulc2_app.record.schemas import FINAL_SUFFIX
+from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import duration, percent, plural
 
 COVERAGE_TARGET = DATA.annotate_fraction  # annotated windows per frame: CALVIN's "1%"
@@ -109,26 +110,32 @@ class DataFacts:
         return entry[1]
 
     def _read_labels(self, path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-        """The labels file's recording id and task per row, None without a readable file."""
+        """The labels file's recording id and task per row, None without a readable file of ours (as if there
+        were none)."""
         key = file_key(path)
         if not key:
             return None
         if self._labels is None or self._labels[0] != key:
             try:
                 with np.load(path) as data:
-                    self._labels = (key, (data["recording_id"], data["task"]))
-            except (OSError, ValueError, KeyError):  # not an .npz of ours: as if there were none
+                    ids, tasks = data["recording_id"], data["task"]
+            except Exception:  # noqa: BLE001 - numpy's reader fails in many ways on a file that is not an .npz of
+                # ours (OSError, ValueError, KeyError, EOFError: empty, BadZipFile: cut short, TypeError: an .npy)
                 return None
+            if ids.ndim != 1 or ids.shape != tasks.shape:
+                return None  # rows that do not pair up
+            self._labels = (key, (ids, tasks))
         return self._labels[1]
 
 
 def data_markdown(data: DataSummary) -> str:
-    """The panel: a line of totals, what is ready and what is missing, and windows and labels per task."""
+    """The panel: a line of totals, what is ready and what is missing, and windows and labels per task (file
+    names, problems and task names as text: they come from the folder, the store and the labels file)."""
     lines = [f"{plural(data.recordings, 'recording')} · {data.frames} frames ({duration(data.seconds)}) · "
              f"{plural(data.windows, 'window')} annotated, "
              f"{percent(coverage_of_target(data.windows, data.frames))} of CALVIN's 1% of frames"]
     if data.unreadable:
-        lines.append(f"Not used ({len(data.unreadable)}): " + "; ".join(data.unreadable))
+        lines.append(f"Not used ({len(data.unreadable)}): " + "; ".join(map(markdown_text, data.unreadable)))
     if not data.windows:
         lines.append("Nothing to train on yet: **Auto-annotate** (or annotate in the Recordings tab).")
         return "\n\n".join(lines)
@@ -139,9 +146,9 @@ def data_markdown(data: DataSummary) -> str:
         verb = "has" if len(labelled) == 1 else "have"
         line = f"**Ready: {len(labelled)} of {plural(len(data.windows_per_task), 'annotated task')} {verb} labels**"
         if data.missing():
-            line += "; missing: " + ", ".join(data.missing())
+            line += "; missing: " + ", ".join(map(markdown_text, data.missing()))
         if data.few():
-            line += f"; few (under {FEW_LABELS} frames): " + ", ".join(data.few())
+            line += f"; few (under {FEW_LABELS} frames): " + ", ".join(map(markdown_text, data.few()))
         lines.append(line + f" · {plural(data.labelled, 'labelled frame')}")
         if data.changed_since_labels:
             lines.append(f"{plural(data.changed_since_labels, 'window')} changed since the labels were extracted: "
@@ -151,5 +158,5 @@ def data_markdown(data: DataSummary) -> str:
         frames = (data.labelled_per_task or {}).get(task, 0)
         flag = "" if data.labelled_per_task is None else (" **none**" if not frames else
                                                           " **few**" if frames < FEW_LABELS else "")
-        rows.append(f"| {task} | {count} | {frames if data.labelled_per_task is not None else '-'}{flag} |")
+        rows.append(f"| {markdown_text(task)} | {count} | {frames if data.labelled_per_task is not None else '-'}{flag} |")
     return "\n\n".join(lines) + "\n\n" + "\n".join(rows)

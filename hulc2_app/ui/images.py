@@ -1,9 +1,11 @@
 """What the tabs draw: cross-hair markers and heatmap overlays on camera images, enlarged and captioned views
-side by side, and status dots in their text."""
+side by side, and status dots and code-styled names in their text."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from hulc2_app.untrusted import markdown_text
 
 LABEL_COLOR = (255, 230, 0)  # yellow: a recorded label
 PREDICTION_COLOR = (0, 255, 255)  # cyan: the model's argmax
@@ -77,3 +79,10 @@ def dot(color: str) -> str:
     any browser, where an emoji needs an emoji font and is drawn as an empty box without one."""
     return (f'<span class="status-dot" style="display:inline-block;width:0.7em;height:0.7em;border-radius:50%;'
             f'background:{color}"></span>')
+
+
+def code(value: object) -> str:
+    """A name from outside the app (a file, a run folder, a skill call) in code style, for markdown: escaped by
+    markdown_text inside an HTML code element, since a markdown code span shows backslash escapes as they are and
+    viser's server still inlines an image written inside one."""
+    return f"<code>{markdown_text(value)}</code>"

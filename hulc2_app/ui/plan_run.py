@@ -23,6 +23,8 @@ from hulc2_app.agent.protocol import Agent, AgentFactory
 from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.agent.skills_api import SkillCall, Step, ground
 from hulc2_app.tasks.symbolic import SymbolicState
+from hulc2_app.ui.images import code
+from hulc2_app.untrusted import markdown_text
 
 EDITED = "edited"
 
@@ -33,13 +35,15 @@ def plan_text(plan: Plan) -> str:
 
 
 def backend_text(backend: str) -> str:
-    """The backend in words; the OpenAI-compatible one with where it is asked (never its key)."""
+    """The backend in words, as markdown; the OpenAI-compatible one with where it is asked (never its key), its
+    settings from the environment shown as text."""
     if backend == "offline":
         return "the built-in planner (no model needed)"
     from hulc2_app.agent.llm_planner import LLMConfig
 
     public = LLMConfig.from_env().public()
-    return f"model `{public['model']}` at `{public['base_url']}` ({public['endpoint']}, key {public['api_key']})"
+    return (f"model {code(public['model'])} at {code(public['base_url'])} "
+            f"({markdown_text(public['endpoint'])}, key {markdown_text(public['api_key'])})")
 
 
 def edited_plan(instruction: str, calls: list[SkillCall], state: SymbolicState) -> Plan:

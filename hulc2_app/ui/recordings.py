@@ -11,6 +11,7 @@ already has another instruction.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,8 @@ from hulc2_app.ui.judge import Judgement, TaskJudge
 from hulc2_app.ui.replay import scene_version_problem
 
 MOSTLY = 0.5  # a window overlapping more than this share of the shorter one is about the same stretch
+FRAME_PARTS = ("state", "scene_obs")  # what every frame the tab shows must have (and its images, when asked for)
+NOT_OURS = "it was not written by this app or was changed since; Foxglove can show what it holds"
 
 
 @dataclass
@@ -62,6 +65,16 @@ def overlap_share(a: tuple[int, int], b: tuple[int, int]) -> float:
     """How much two inclusive frame windows overlap, as a share of the shorter one."""
     shared = min(a[1], b[1]) - max(a[0], b[0]) + 1
     return max(shared, 0) / min(a[1] - a[0] + 1, b[1] - b[0] + 1)
+
+
+def _complete(recording: Recording, index: int, images: bool) -> Frame:
+    """A frame with every part the tab shows; RecordingError naming what is missing (a file from elsewhere can
+    hold frames without them)."""
+    frame = recording.frame(index, images)
+    missing = [part for part in (*FRAME_PARTS, *(("rgb_static", "rgb_gripper") if images else ())) if part not in frame]
+    if missing:
+        raise RecordingError(f"frame {index} of {recording.path.name} has no {' or '.join(missing)}: {NOT_OURS}")
+    return frame
 
 
 def contradictions(window: tuple[int, int], text: str, seen: list[str] | None, judged: Judgement | None,
@@ -96,10 +109,12 @@ class RecordingsController:
         self.scene_problem: str | None = None  # why the open recording's states do not fit this scene
         self._lock = threading.RLock()
         self._open: Recording | None = None
+        self.events: list[dict] = []  # the open recording's events
         self._open_frames: list[Frame] | None = None
         self._open_labels: dict[int, FrameLabel] | None = None
         self._labels_revision: tuple = ()  # the store's revision the labels were extracted at
-        self._verified: dict[str, tuple[tuple, RecordingSummary]] = {}  # path -> (size, mtime), full check
+        # path -> ((size, mtime), the full check, why it cannot be opened though its chunks are intact or None)
+        self._verified: dict[str, tuple[tuple, RecordingSummary, str | None]] = {}
 
     def close(self) -> None:
         with self._lock:
@@ -127,9 +142,19 @@ class RecordingsController:
         return rows
 
     def _checked(self, path: Path) -> RecordingSummary | None:
-        """The full check (every chunk's CRC) of a file made when it was opened, if it is unchanged since."""
+        """The full check (every chunk's CRC) of a file made when it was opened, if it is unchanged since; a file
+        that could not be opened is marked damaged with why."""
         entry = self._verified.get(str(path))
         return entry[1] if entry is not None and entry[0] == file_key(path) else None
+
+    def _refuse(self, path: Path, summary: RecordingSummary, exc: Exception) -> UserError:
+        """A file whose chunks are intact but whose content is not what this app writes (its metadata, events or
+        frames do not parse): marked damaged in the list, with a message that names it, says why and what to do
+        (a RecordingError's own message does)."""
+        message = str(exc) if isinstance(exc, RecordingError) else (
+            f"cannot open {path.name} ({type(exc).__name__}: {exc}): {NOT_OURS}")
+        self._verified[str(path)] = (file_key(path), dataclasses.replace(summary, damaged=True, problem=message), message)
+        return UserError(message)
 
     # ---------------------------------------------------------------- the open recording
     def open_recording(self, path: str | Path) -> Recording:
@@ -138,10 +163,12 @@ class RecordingsController:
         path = Path(path)
         if not path.exists():
             raise UserError(f"{path.name} is gone (deleted or moved); refresh the list")
-        summary = self._checked(path)
-        if summary is None:
-            summary = inspect(path, verify=True)
-            self._verified[str(path)] = (file_key(path), summary)
+        entry = self._verified.get(str(path))
+        if entry is None or entry[0] != file_key(path):
+            entry = self._verified[str(path)] = (file_key(path), inspect(path, verify=True), None)
+        _, summary, refused = entry
+        if refused is not None:
+            raise UserError(refused)
         if summary.damaged:
             raise UserError(f"{path.name} is damaged ({summary.problem}); run `hulc2-app recover {path}` "
                             "to keep every readable second of it")
@@ -149,14 +176,24 @@ class RecordingsController:
             recording = Recording(path)
         except OSError as exc:
             raise UserError(f"cannot read {path.name} ({exc.strerror or exc})") from None
+        except (RecordingError, ValueError) as exc:  # ValueError: metadata that does not parse (a number, JSON)
+            raise self._refuse(path, summary, exc) from None
+        try:  # read before it replaces the open one: a file that fails here leaves that one open
+            events = recording.events()
+            first = _complete(recording, 0, images=False) if len(recording) else None
+        except (RecordingError, ValueError) as exc:  # ValueError: an event that is not JSON
+            recording.close()
+            raise self._refuse(path, summary, exc) from None
+        except OSError as exc:  # the disk, not the file: nothing is marked
+            recording.close()
+            raise UserError(f"cannot read {path.name} ({exc.strerror or exc})") from None
         with self._lock:
             if self._open is not None:
                 self._open.close()
             self._open, self._open_frames, self._open_labels = recording, None, None
-            self.scene_problem = None
-            if len(recording):
-                self.scene_problem = scene_version_problem(self.frame(0, images=False)["state"].size,
-                                                           self._probe.get_state().size)
+            self.events = events
+            self.scene_problem = None if first is None else scene_version_problem(first["state"].size,
+                                                                                  self._probe.get_state().size)
         self.store.register_recording(recording.recording_id, path, len(recording), recording.control_hz)
         return recording
 
@@ -176,7 +213,7 @@ class RecordingsController:
     def frame(self, index: int, images: bool = True) -> Frame:
         with self._lock:
             try:
-                return self.opened.frame(int(index), images)
+                return _complete(self.opened, int(index), images)
             except IndexError as exc:
                 raise UserError(str(exc)) from None
             except (RecordingError, OSError) as exc:

@@ -21,6 +21,7 @@ from hulc2_app.ui.images import ORANGE, dot, mark
 from hulc2_app.ui.recordings import FrameLabel, RecordingRow, RecordingsController
 from hulc2_app.ui.replay import Playback, ViewerCopy, recorded_lights
 from hulc2_app.ui.scene_view import SceneView
+from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import plural
 
 POLL_S = 1.0  # how often the store is checked for writes from elsewhere (another tab, the command line)
@@ -29,9 +30,10 @@ PLAY_KEY, START_KEY, END_KEY = "P", "B", "N"
 
 
 def summary_text(recording: Recording, coverage: dict) -> str:
-    """The open recording in one line: its length, its annotations and coverage, and what recovery dropped."""
+    """The open recording in one line: its length, its annotations and coverage, and what recovery dropped (its id
+    is the file's text: shown as text)."""
     return (
-        f"**{recording.recording_id}** · {plural(len(recording), 'frame')} · "
+        f"**{markdown_text(recording.recording_id)}** · {plural(len(recording), 'frame')} · "
         f"{len(recording) / recording.control_hz:.1f} s · {plural(coverage['windows'], 'annotated window')} · "
         f"{100 * coverage['share_covered']:.0f}% of frames covered"
         + (" · recovered" if recording.summary.recovered else "")
@@ -42,8 +44,9 @@ def summary_text(recording: Recording, coverage: dict) -> str:
 
 
 def warning_text(problems: list[str]) -> str:
-    """The contradictions found before saving, as the tab shows them above "Save anyway"."""
-    return f"{dot(ORANGE)} **Not saved yet.** " + " ".join(problems)
+    """The contradictions found before saving, as the tab shows them above "Save anyway" (as text: they quote the
+    store's annotations)."""
+    return f"{dot(ORANGE)} **Not saved yet.** " + " ".join(markdown_text(p) for p in problems)
 
 
 class RecordingsTab:
@@ -181,12 +184,8 @@ class RecordingsTab:
         row = self.rows.get(self.choice.value)
         if row is None:
             return
-        if row.summary.damaged:
-            notify_error(client, UserError(f"{row.label} is damaged ({row.summary.problem}); "
-                                           "run `hulc2-app recover` on it"))
-            return
         self._stop_playback()
-        try:
+        try:  # a damaged file, or one this app did not write, is refused with why (and marked in the list)
             recording = self.controller.open_recording(row.summary.path)
         except Hulc2Error as exc:
             notify_error(client, exc)
@@ -194,7 +193,7 @@ class RecordingsTab:
             return
         self._open_path = str(row.summary.path)
         n = len(recording)
-        tasks, closed = timeline.event_marks(recording.events(), n)
+        tasks, closed = timeline.event_marks(self.controller.events, n)
         self._marks = timeline.Marks(n, tasks, closed)
         # What the last recording's annotation left behind does not belong to this one.
         self.text.value, self._last_suggestion, self.suggestion.content = "", "", ""
@@ -483,7 +482,7 @@ class RecordingsTab:
         self._draw_timeline()
         cov = self.controller.coverage()
         self.summary.content = summary_text(self.controller.opened, cov) + (
-            f"\n\n{dot(ORANGE)} {self.controller.scene_problem}" if self.controller.scene_problem else "")
+            f"\n\n{dot(ORANGE)} {markdown_text(self.controller.scene_problem)}" if self.controller.scene_problem else "")
         self.coverage.value = float(min(100.0, 100.0 * coverage_of_target(cov["windows"], cov["frames"])))
 
     def _watch_store(self) -> None:

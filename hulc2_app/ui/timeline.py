@@ -55,22 +55,30 @@ def rgb(color: str) -> np.ndarray:
 def event_marks(events: Iterable[dict], frames: int) -> tuple[list[TaskSpan], list[tuple[int, int]]]:
     """The task spans and the gripper's closed spans in a recording's events (recorder.event's kinds:
     "task" with start_frame/end_frame/success, "gripper_close" and "gripper_open" at their frame).
-    A gripper closed at the end stays closed to the last frame."""
+    A gripper closed at the end stays closed to the last frame. An event of another shape (a file from elsewhere
+    holds any JSON) is left out."""
     tasks, closed, since = [], [], None
-    for event in sorted(events, key=lambda e: e.get("frame", 0)):
-        kind = event.get("kind")
+    readable = [e for e in events if isinstance(e, dict) and _frame(e.get("frame")) is not None]
+    for event in sorted(readable, key=lambda e: e["frame"]):
+        kind, frame = event.get("kind"), event["frame"]
         if kind == "task":
-            end = int(event.get("end_frame", event["frame"]))
-            tasks.append(TaskSpan(str(event.get("task")), int(event.get("start_frame", end)), end,
-                                  bool(event.get("success", True))))
+            end = _frame(event.get("end_frame", frame))
+            start = _frame(event.get("start_frame", end))
+            if start is not None and end is not None:
+                tasks.append(TaskSpan(str(event.get("task")), start, end, bool(event.get("success", True))))
         elif kind == "gripper_close" and since is None:
-            since = int(event["frame"])
+            since = frame
         elif kind == "gripper_open" and since is not None:
-            closed.append((since, int(event["frame"])))
+            closed.append((since, frame))
             since = None
     if since is not None:
         closed.append((since, frames - 1))
     return tasks, closed
+
+
+def _frame(value: object) -> int | None:
+    """An event's frame number, None for anything else (a bool is no frame number)."""
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
 def zoom_range(window: tuple[int, int], frames: int, margin: float = ZOOM_MARGIN) -> tuple[int, int]:

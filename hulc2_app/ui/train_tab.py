@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import math
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,8 +29,10 @@ from hulc2_app.training.settings import FormItem
 from hulc2_app.ui.data_jobs import DataJob
 from hulc2_app.ui.data_panel import DataFacts, data_markdown
 from hulc2_app.ui.errors import UserError, notify_error
+from hulc2_app.ui.images import code
 from hulc2_app.ui.models import ModelsController
-from hulc2_app.ui.train_job import KINDS, ModelKind, TrainingJob
+from hulc2_app.ui.train_job import KINDS, Metric, ModelKind, TrainingJob
+from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import figure, plural
 
 FIRST_KIND = "affordance"  # the form a new page starts with: the model the policy's static encoder comes from
@@ -79,28 +82,32 @@ def log_html(lines: Sequence[str]) -> str:
 
 def runs_markdown(kind: ModelKind, runs: Sequence[Run], active: Run | None, reason: str | None) -> str:
     """A kind's runs side by side: their kept validation figures, how many validations they had, which one is
-    active and why, and why a broken one cannot be used."""
+    active and why, and why a broken one cannot be used. Names, figures and problems come from the run folders:
+    shown as text, each in its cell, a figure that is no number as "-"."""
     if not runs:
         return f"No {kind.name} runs yet in `models/`."
     figures = kind.figures
     lines = ["| run | " + " | ".join(m.heading for m in figures) + " | kept / validations | |",
              "|---" + "|---:" * (len(figures) + 1) + "|---|"]
     for r in runs[:12]:
-        values = " | ".join(figure(r.best[m.key] * m.scale) if r.best and m.key in r.best else "-" for m in figures)
-        kept = f"{kind.at(r.best)} / {len(r.history)}" if r.best and kind.axis in r.best else "-"
+        values = " | ".join(_kept_figure(r.best, m) for m in figures)
+        kept = markdown_text(f"{kind.at(r.best)} / {len(r.history)}") if r.best and kind.axis in r.best else "-"
         if active is not None and r.name == active.name:
-            mark = f"**active** ({reason})"
+            mark = f"**active** ({markdown_text(reason)})"
         elif not r.usable:
-            mark = f"unusable: {r.problem}"
+            mark = f"unusable: {markdown_text(r.problem)}"
         else:
             mark = ""
-        lines.append(f"| {r.name} | {values} | {kept} | {_cell(mark)} |")
+        lines.append(f"| {markdown_text(r.name)} | {values} | {kept} | {mark} |")
     return "\n".join(lines)
 
 
-def _cell(text: str) -> str:
-    """Text that stays in its table cell (a problem's message may hold pipes or line breaks)."""
-    return " ".join(text.split()).replace("|", "\\|")
+def _kept_figure(best: dict | None, metric: Metric) -> str:
+    """A kept evaluation's figure as the table shows it; "-" when metrics.json has no finite number for it."""
+    value = (best or {}).get(metric.key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return "-"
+    return figure(value * metric.scale)
 
 
 def add_form_field(server: viser.ViserServer, item: FormItem) -> Any:
@@ -122,7 +129,40 @@ def _outcome(job: DataJob) -> str:
         return (f"{plural(result['added'], 'window')} added over {plural(result['recordings'], 'recording')} "
                 f"({plural(result['candidates'], 'candidate')} judged)")
     return (f"{plural(result.get('labelled_frames', 0), 'labelled frame')} in "
-            f"{plural(result.get('windows', 0), 'window')}, saved to `{Path(result.get('saved', '')).name}`")
+            f"{plural(result.get('windows', 0), 'window')}, saved to {code(Path(result.get('saved', '')).name)}")
+
+
+def data_job_text(job: DataJob) -> str:
+    """A data job's line: its progress, or how it ended, and the recordings it skipped (their names and
+    problems, and the job's error, as text: they come from the files)."""
+    if job.running:
+        line = f"**{job.name}** · {100 * job.progress:.0f}% · {markdown_text(job.text)}"
+    elif job.error is not None:
+        line = f"**{job.name} failed:** {markdown_text(job.error)}"
+    else:
+        line = f"**{job.name} finished** · {_outcome(job)}"
+    if job.skipped:
+        line += "\n\nSkipped (the rest went on): " + "; ".join(map(markdown_text, job.skipped))
+    return line
+
+
+def training_text(job: TrainingJob) -> str:
+    """The training job's status line: state, run name, progress, the last validation and an error (the run's
+    name was typed and the error is the child's output: as text)."""
+    kind = job.kind
+    line = f"**{STATES[job.state]}** {kind.name} {code(job.name)} · {100 * job.progress:.0f}%"
+    if job.evals:
+        last = job.evals[-1]
+        line += f" · {kind.at(last)}: " + ", ".join(m.show(last) for m in kind.metrics)
+    if job.error:
+        line += f"\n\n**Error:** {markdown_text(job.error)}"
+    return line
+
+
+def folders_text(recordings_dir: Path, windows: int, models_dir: Path) -> str:
+    """The line over the Data folder: where the data is read from and the runs go."""
+    return (f"Data: {code(recordings_dir)} · {plural(windows, 'annotated window')} · "
+            f"runs go to {code(f'{models_dir}/')}")
 
 
 class TrainTab:
@@ -253,8 +293,7 @@ class TrainTab:
         """The data line and panel from the folder, the store and the labels file as they are now."""
         with self._data_lock:
             summary = self._facts.summary()
-            self.data.content = (f"Data: `{self.models.recordings_dir}` · {plural(summary.windows, 'annotated window')}"
-                                 f" · runs go to `{self.models.models_dir}/`")
+            self.data.content = folders_text(self.models.recordings_dir, summary.windows, self.models.models_dir)
             self.data_panel.content = data_markdown(summary)
 
     def _auto_annotate(self, client) -> None:
@@ -288,15 +327,7 @@ class TrainTab:
         self.data_progress.visible = True
         self.data_progress.value = 100.0 * job.progress
         self.annotate.disabled = self.extract.disabled = job.running
-        if job.running:
-            line = f"**{job.name}** · {100 * job.progress:.0f}% · {job.text}"
-        elif job.error is not None:
-            line = f"**{job.name} failed:** {job.error}"
-        else:
-            line = f"**{job.name} finished** · {_outcome(job)}"
-        if job.skipped:
-            line += "\n\nSkipped (the rest went on): " + "; ".join(job.skipped)
-        self.data_status.content = line
+        self.data_status.content = data_job_text(job)
 
     def _start(self, client) -> None:
         with self._lock:
@@ -338,13 +369,7 @@ class TrainTab:
         """Runs in the job's reader threads: the GUI handles are safe to set from any thread."""
         kind = job.kind
         self.progress.value = 100.0 * job.progress
-        line = f"**{STATES[job.state]}** {kind.name} `{job.name}` · {100 * job.progress:.0f}%"
-        if job.evals:
-            last = job.evals[-1]
-            line += f" · {kind.at(last)}: " + ", ".join(m.show(last) for m in kind.metrics)
-        if job.error:
-            line += f"\n\n**Error:** {job.error}"
-        self.status.content = line
+        self.status.content = training_text(job)
         if job.losses:
             steps, losses = zip(*job.losses, strict=True)
             self.loss_plot.data = (np.array(steps, float), np.array(losses, float))  # automatic scales: many points
