@@ -171,8 +171,8 @@ def test_moving_the_gizmo_stops_the_agent_where_the_arm_is(app):
 def test_free_text_is_judged_by_the_nearest_catalog_task_and_can_be_overridden():
     judge = TaskJudge()
     assert judge.judge("Pull the drawer open.").how == "catalog"
-    for text, task in (("push the pink block right", "push_pink_block_right"),
-                       ("push the pink block left", "push_pink_block_left"),
+    for text, task in (("shove the pink one rightward", "push_pink_block_right"),  # not catalog wordings
+                       ("shove the pink one leftward", "push_pink_block_left"),
                        ("make the green light go out", "turn_off_green_light"),
                        ("take the blue block out of the drawer", "lift_blue_block_drawer")):
         judged = judge.judge(text)

@@ -50,10 +50,10 @@ def test_figures_counts_and_uncertainties_are_worded_for_people():
 
 def test_tasks_is_a_table_of_names_and_wordings(capsys):
     out = _run(capsys, "tasks").splitlines()
-    assert out[0].split() == ["task", "category", "instruction"]
+    assert out[0].split() == ["task", "category", "wordings", "instruction"]
     rows = {line.split()[0]: line for line in out[1:len(CATALOG) + 1]}
     assert list(rows) == [t.name for t in CATALOG]
-    assert all(rows[t.name].endswith(t.train[0]) for t in CATALOG)
+    assert all(rows[t.name].endswith(t.train[0]) and rows[t.name].split()[2] == str(len(t.train)) for t in CATALOG)
     assert out[-1].startswith("43 tasks")
     assert _json(capsys, "tasks")["tasks"] == [t.to_dict() for t in CATALOG], "--json as it was"
 

@@ -13,7 +13,7 @@ import re
 
 from hulc2_app.sim.layout import BLOCKS, LIGHTS
 
-COLOURS_OF = {"block": BLOCKS, "light": LIGHTS, "lamp": LIGHTS, "button": LIGHTS}
+COLOURS_OF = {"block": BLOCKS, "cube": BLOCKS, "light": LIGHTS, "lamp": LIGHTS, "LED": LIGHTS, "button": LIGHTS}
 _PATTERN = re.compile(r"\b(" + "|".join(sorted(set(BLOCKS) | set(LIGHTS))) + r")\s+(" + "|".join(COLOURS_OF) + r")\b")
 
 

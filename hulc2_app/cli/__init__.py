@@ -15,11 +15,11 @@ from collections.abc import Sequence
 # any command module imports MuJoCo.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from hulc2_app.cli import affordance, data, evaluate, human, plan, policy, serve, sim  # noqa: E402
+from hulc2_app.cli import affordance, data, evaluate, human, language, plan, policy, serve, sim  # noqa: E402
 from hulc2_app.cli.common import Handler, say  # noqa: E402
 from hulc2_app.errors import Hulc2Error  # noqa: E402
 
-_GROUPS = (serve, sim, data, affordance, policy, evaluate, plan)
+_GROUPS = (serve, sim, data, affordance, policy, evaluate, language, plan)
 
 
 def _parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:

@@ -29,7 +29,7 @@ from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.record.cache import CacheConfig, CachedRecording, CacheError, build_cache
 from hulc2_app.record.features import CAMERAS, open_features
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, SCENE_OBS_NAMES
-from hulc2_app.tasks.catalog import TASKS
+from hulc2_app.tasks.catalog import HELD_OUT_KEYS, TASKS, training_wordings, wording_key  # noqa: F401 (re-exported)
 
 
 def _angle_columns(names: Sequence[str]) -> np.ndarray:
@@ -52,12 +52,7 @@ def state_inputs(name: str, values: np.ndarray) -> np.ndarray:
     return np.concatenate([keep, np.sin(angles), np.cos(angles)], axis=-1)
 
 
-def wording_key(text: str) -> str:
-    """A text as it is compared with the held-out paraphrases: lower case, no final stop, single spaces."""
-    return " ".join(text.lower().rstrip(".!? ").split())
-
-
-HELD_OUT = frozenset(wording_key(text) for task in TASKS.values() for text in task.eval)
+HELD_OUT = HELD_OUT_KEYS  # every task's held-out wordings as wording_key gives them
 STD_FLOOR = 0.01  # an input that hardly varies in training (a light never toggled) is not blown up
 
 
@@ -167,14 +162,12 @@ def _recording_inputs(cache: CachedRecording, config: PolicyConfig, features: Fe
 
 def _wording(window: Window, validation: bool) -> tuple[str, ...]:
     """The texts a window may be worded by: validation, its task's held-out paraphrase; training, any of its
-    task's training paraphrases when it was worded by one of them (or, as they never train, a held-out one)."""
+    task's training paraphrases when it was worded by one of them (or, as they never train, a held-out one),
+    drawn anew for every sample (windows.language_windows): catalog.training_wordings."""
     task = TASKS.get(window.task or "")
     if validation:
         return (task.eval[0],) if task else (window.text,)
-    key = wording_key(window.text)
-    if task and key in {wording_key(t) for t in task.train + task.eval}:
-        return task.train
-    return () if key in HELD_OUT else (window.text,)
+    return training_wordings(window.task, window.text)
 
 
 def load_data(recordings: Mapping[str, str | Path], windows: Sequence[Window], cache_root: str | Path,

@@ -1,0 +1,34 @@
+"""Commands on the instructions' language: `language check`, which task each wording lies nearest to."""
+
+from __future__ import annotations
+
+import argparse
+
+from hulc2_app.cli.common import AddCommand
+
+
+def _language(args: argparse.Namespace) -> dict:
+    from hulc2_app.evaluate.language_check import check_language, held_out_wordings
+    from hulc2_app.evaluate.paraphrases import read_paraphrases
+    from hulc2_app.language import shared_encoder
+
+    if args.paraphrases:
+        wordings, source = read_paraphrases(args.paraphrases), str(args.paraphrases)
+    else:
+        wordings, source = held_out_wordings(), "held-out"
+    return check_language(wordings, shared_encoder(args.encoder), source).to_dict()
+
+
+def add_commands(add: AddCommand) -> None:
+    """Register this group's commands and their arguments."""
+    from hulc2_app.language import DEFAULT_MODEL
+
+    p = add("language", "language check: for each wording the catalog task whose training wordings it lies nearest "
+                        "to (sentence embeddings, as the models read it); per-task and overall accuracy, the "
+                        "confusions", _language)
+    p.add_argument("action", choices=("check",))
+    p.add_argument("--paraphrases", metavar="FILE", help="JSON object: task name -> list of instructions (default: "
+                                                         "each task's held-out wording)")
+    p.add_argument("--encoder", default=DEFAULT_MODEL, help=f"sentence encoder (default: {DEFAULT_MODEL}, the one the "
+                                                            "models are trained with; a local folder or another "
+                                                            "installed model)")
