@@ -191,7 +191,7 @@ def _toy_data(samples: int = 8):
     part = Samples(np.zeros(samples, int), np.arange(samples), np.full((samples, 2), 100.0, np.float32),
                    np.ones(samples, np.float32), ["open the drawer"] * samples, np.arange(samples),
                    [("open the drawer",)] * samples, -np.ones(samples, np.float32), np.zeros(samples, np.float32),
-                   np.zeros((samples, 3), np.float32))
+                   np.zeros((samples, 3), np.float32), np.zeros((samples, 3)))
     return AffordanceData([{"rgb_static": frames}], ["toy"], part, part, 64)
 
 

@@ -26,7 +26,8 @@ def _samples(rows):
     texts = [r[0] for r in rows]
     return Samples(np.zeros(n, int), np.arange(n), np.zeros((n, 2), np.float32), np.ones(n, np.float32), texts,
                    np.arange(n), [(t,) for t in texts], np.array([r[1] for r in rows], np.float32),
-                   np.array([r[2] for r in rows], np.float32), np.array([r[3] for r in rows], np.float32))
+                   np.array([r[2] for r in rows], np.float32), np.array([r[3] for r in rows], np.float32),
+                   np.zeros((n, 3)))
 
 
 def test_styles_take_the_majority_gripper_and_the_median_offset_per_instruction():

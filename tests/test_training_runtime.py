@@ -191,7 +191,7 @@ def test_only_rank_0_writes_the_run_folder_and_the_progress_lines(tmp_path):
     frames = np.random.default_rng(0).integers(0, 255, (n, 64, 64, 3), dtype=np.uint8)
     part = Samples(np.zeros(n, int), np.arange(n), np.full((n, 2), 100.0, np.float32), np.ones(n, np.float32),
                    ["open the drawer"] * n, np.arange(n), [("open the drawer",)] * n, -np.ones(n, np.float32),
-                   np.zeros(n, np.float32), np.zeros((n, 3), np.float32))
+                   np.zeros(n, np.float32), np.zeros((n, 3), np.float32), np.zeros((n, 3)))
     data = AffordanceData([{"rgb_static": frames}], ["toy"], part, part, 64)
     config = TrainConfig(epochs=2, batch_size=4, model=AffordanceConfig(image_size=64, width=8))
     embeddings = {"open the drawer": np.zeros(384, np.float32)}

@@ -92,6 +92,15 @@ class TrainConfig:
                                            flag="counterfactual-weight", low=0)
     colour_swap: float = setting(0.5, "share of training samples shown with red and blue exchanged, image and words "
                                       "(0: off)", flag="colour-swap", low=0, high=1)
+    # labels reach this many frames back from their interaction (within the window): 30 is HULC++'s 2 s; a whole
+    # window (192) holds its approach from wherever the hand was, not only the last moments near the object
+    label_horizon: int = setting(30, "frames labelled before each interaction, within its window",
+                                 flag="label-horizon", low=1)
+    # the hand elsewhere in the image than at the labelled object (affordance/arm_away.py): against learning "where
+    # the hand is"; renders are made once before training (~10 ms a frame) and kept beside the cache
+    arm_away: float = setting(0.0, "share of training samples shown re-rendered from their recorded state with the "
+                                   "arm moved away (home or a random pose; the objects untouched; 0: off)",
+                              flag="arm-away", low=0, high=1)
     # validate after an epoch once this many steps have passed since the last validation (and at
     # least ~10 times a run): a pass over the validation split costs about 40 s on 2 cores, which
     # would eat most of the budget if small datasets validated after each of their short epochs

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hulc2_app.annotate.labels import LabelSet
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.record.cache import CacheConfig, CachedRecording, build_cache
+
+if TYPE_CHECKING:  # the renderer's imports (MuJoCo) only where arm-away renders are made
+    from hulc2_app.affordance.arm_away import ArmAwayImages
 
 
 @dataclass
@@ -32,6 +36,7 @@ class Samples:
     grip: np.ndarray  # the gripper command on the way to the labelled interaction (+1 open, -1 closed)
     yaw: np.ndarray  # the hand's heading at it (rad)
     approach: np.ndarray  # (N, 3) m: the hand a few frames before it, relative to the labelled point
+    world: np.ndarray  # (N, 3) m: the labelled point
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -39,7 +44,7 @@ class Samples:
     def subset(self, index: np.ndarray) -> Samples:
         return Samples(self.recording[index], self.frame[index], self.uv[index], self.depth[index],
                        [self.text[i] for i in index], self.window[index], [self.paraphrases[i] for i in index],
-                       self.grip[index], self.yaw[index], self.approach[index])
+                       self.grip[index], self.yaw[index], self.approach[index], self.world[index])
 
 
 @dataclass
@@ -49,12 +54,17 @@ class AffordanceData:
     train: Samples
     val: Samples
     image_size: int
+    arm_away: ArmAwayImages | None = None  # the training samples re-rendered with the arm elsewhere
 
-    def images(self, samples: Samples, index: np.ndarray) -> np.ndarray:
-        """(len(index), S, S, 3) uint8 static frames, gathered from the memmaps."""
+    def images(self, samples: Samples, index: np.ndarray, away: np.ndarray | None = None) -> np.ndarray:
+        """(len(index), S, S, 3) uint8 static frames, gathered from the memmaps; rows where `away` is True show
+        the training sample's arm-away render instead (arm_away.py)."""
         out = np.empty((len(index), self.image_size, self.image_size, 3), np.uint8)
         for row, i in enumerate(index):
-            out[row] = self.caches[samples.recording[i]]["rgb_static"][samples.frame[i]]
+            if away is not None and away[row]:
+                out[row] = self.arm_away.images[self.arm_away.row[i]]
+            else:
+                out[row] = self.caches[samples.recording[i]]["rgb_static"][samples.frame[i]]
         return out
 
 
@@ -64,7 +74,7 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
 
     val_fraction 1 puts every frame in validation: recordings the model never saw, to measure it on.
     """
-    from hulc2_app.tasks.catalog import TASKS
+    from hulc2_app.tasks.catalog import TASKS, training_wordings
 
     if len(labels) == 0:
         raise ValueError("no affordance labels: annotate recordings (`annotate auto`) and run `labels extract`")
@@ -80,13 +90,14 @@ def load_data(labels: LabelSet, store: AnnotationStore, cache_root: str | Path, 
     texts, paraphrases = [], []
     for text, task, val in zip(labels.text, labels.task, is_val, strict=True):
         texts.append(TASKS[task].eval[0] if val and task in TASKS else text)
-        # a window worded from the catalog may be worded by any of its task's training paraphrases
-        paraphrases.append(TASKS[task].train if not val and task in TASKS and text in TASKS[task].train
-                           else (texts[-1],))
+        # a window worded from the catalog may be worded by any of its task's training paraphrases, drawn anew for
+        # every sample of every epoch (train.py): catalog.training_wordings, as for the policy
+        paraphrases.append((training_wordings(task, text) or (text,)) if not val else (texts[-1],))
     everything = Samples(rec, np.array(labels.frame), np.array(labels.static_uv, np.float32).reshape(-1, 2),
                          np.array(labels.static_depth, np.float32), texts, window, paraphrases,
                          np.array(labels.grip, np.float32), np.array(labels.yaw, np.float32),
-                         np.array(labels.approach, np.float32).reshape(-1, 3))
+                         np.array(labels.approach, np.float32).reshape(-1, 3),
+                         np.array(labels.world, np.float64).reshape(-1, 3))
     train_idx = np.flatnonzero(~is_val)
     if data_fraction < 1.0:
         rng = np.random.default_rng(seed)

@@ -40,11 +40,12 @@ from hulc2_app.training.settings import ConfigError
 def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, texts: list[str],
            embeddings: dict[str, np.ndarray], depth_mean: float, depth_std: float,
            rng: np.random.Generator | None = None, shift_pad: int = 0, swap: np.ndarray | None = None,
-           device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
+           device: torch.device | None = None, away: np.ndarray | None = None) -> tuple[torch.Tensor, ...]:
     """(image, language, label pixel, normalised depth, unshifted label pixel) tensors on the device; rows
     in `swap` are shown colour-swapped (their texts must be colour_swapped already). The depth is learnt at
-    the unshifted pixel: a shifted image is a training trick, the camera never moves."""
-    image = preprocess(data.images(samples, index), data.image_size).to(device)
+    the unshifted pixel: a shifted image is a training trick, the camera never moves. Rows in `away` show their
+    arm-away render."""
+    image = preprocess(data.images(samples, index, away), data.image_size).to(device)
     if swap is not None and swap.any():
         image[swap] = swap_colours(image[swap])
     language = torch.from_numpy(np.stack([embeddings[t] for t in texts])).to(device)
@@ -207,8 +208,9 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
                     group["lr"] = cosine_lr(config.lr, config.lr_floor, budget.progress(step)) * group["lr_scale"]
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
                                             config.colour_swap, rng)
+                away = rng.random(len(index)) < config.arm_away if data.arm_away is not None else None
                 batch = _batch(data, data.train, index, texts, embeddings, depth_mean, depth_std, rng,
-                               config.shift_pad, swap, runtime.device)
+                               config.shift_pad, swap, runtime.device, away)
                 rows, other = _counterfactual_batch(texts, embeddings, rng)
                 loss, heat, depth_loss = train_step(step_model, optimiser, config, *batch, rows,
                                                     other.to(runtime.device))

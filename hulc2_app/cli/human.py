@@ -141,9 +141,30 @@ def lines(result: Mapping, indent: int = 0, inherited: Unit | None = None) -> li
 
 # ---------------------------------------------------------------- per-command views
 def _tasks(result: dict) -> list[str]:
-    rows = [{"task": t["name"], "category": t["category"], "instruction": t["train"][0]} for t in result["tasks"]]
-    return [*table(rows), "", f"{plural(result['count'], 'task')}; --json lists every wording (training and "
-                                f"held-out)"]
+    """Each task with how many training wordings it has and its canonical one (the first)."""
+    rows = [{"task": t["name"], "category": t["category"], "wordings": len(t["train"]), "instruction": t["train"][0]}
+            for t in result["tasks"]]
+    wordings = sum(len(t["train"]) for t in result["tasks"])
+    return [*table(rows), "", f"{plural(result['count'], 'task')}, {plural(wordings, 'training wording')}; --json "
+                                f"lists every wording (training and held-out)"]
+
+
+def _language_check(result: dict) -> list[str]:
+    """The overall share, the tasks with a miss, each confusion on a line (--json has every task)."""
+    source = "the held-out wordings" if result["source"] == "held-out" else result["source"]
+    seen = f", {result['in_training']} of them training wordings" if result["in_training"] else ""
+    out = [f"{result['correct']} of {plural(result['wordings'], 'wording')} ({percent(result['accuracy'])}) lie nearest "
+           f"to their own task's training wordings ({source}{seen}; encoder {result['encoder']})"]
+    missed = [{"task": task, **row} for task, row in result["per_task"].items() if row["correct"] < row["wordings"]]
+    tasks = len(result["per_task"])
+    out.append(f"tasks all right: {tasks - len(missed)} of {tasks}")
+    if missed:
+        out += ["tasks with a miss:", *table(missed, 1)]
+    out.append("confusions:" if result["confusions"] else "confusions: none")
+    for c in result["confusions"]:
+        out.append(f"  {c['task']}: “{c['wording']}” -> {c['guessed']} (“{c['nearest']}” {c['cosine']:.3f}; its own "
+                   f"best “{c['right_nearest']}” {c['right_cosine']:.3f})")
+    return out
 
 
 def _chains(result: dict) -> list[str]:
@@ -226,9 +247,33 @@ def _evaluate_policy(result: dict) -> list[str]:
     return out + (["failed trials:", *table(failed, 1)] if failed else ["failed trials: none"])
 
 
+def _evaluate_affordance(result: dict) -> list[str]:
+    """On recordings: the generic view. With --chains: the figures, then a table per family (and all) and per
+    task, the held-out wording's columns beside the training wording's; --json has every subtask."""
+    if "per_family" not in result:
+        return lines(result)
+    figures = {k: v for k, v in result.items() if k not in ("overall", "per_family", "per_task", "results")}
+    columns = {"attempted": "attempted", "measured": "n", "hand_m": "hand", "held_out_m": "held-out",
+               "held_out_4cm_share": "held-out 4cm", "training_m": "training", "training_4cm_share": "training 4cm"}
+    units = {"hand": _metres, "held-out": _metres, "training": _metres, "held-out 4cm": percent,
+             "training 4cm": percent}
+
+    def rows(groups: Mapping, name: str) -> list[dict]:
+        return [{name: group, **{columns[k]: v for k, v in row.items() if k in columns}} for group, row in groups.items()]
+
+    miss = _metres(result["miss_m"])
+    return [*lines(figures), "",
+            f"per family: n measured of those attempted; median hand-to-object distance; median distance of the "
+            f"prediction to the expert's point and the share within {miss}, held-out wording beside training wording",
+            *table(rows({**result["per_family"], "all": result["overall"]}, "family"), 1, units), "",
+            "per task:", *table(rows(result["per_task"], "task"), 1, units), "",
+            "--json lists every subtask"]
+
+
 FORMATTERS: dict[str, Callable[[dict], list[str]]] = {
     "tasks": _tasks, "chains": _chains, "play": _play, "collect": _collect, "recover": _recover, "cache prune": _prune,
     "annotate stats": _stats, "predict affordance": _predict, "evaluate policy": _evaluate_policy,
+    "evaluate affordance": _evaluate_affordance, "language check": _language_check,
 }
 
 

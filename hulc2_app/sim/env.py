@@ -201,6 +201,24 @@ class PlayTableEnv:
         self.data.qpos[adr + 3:adr + 7] = mat_to_quat(rot @ np.diag([1.0, -1.0, -1.0]))
         return arm_q
 
+    def pose_arm(self, arm_q: np.ndarray, carry: str | None = None) -> None:
+        """Put the arm at these joints at once, without stepping: the fingers and the scene stay as they are, and a
+        block the hand holds (carry) moves with the hand. For showing a recorded scene with the hand elsewhere
+        (affordance/arm_away.py); stepping from here is not physics the controller planned."""
+        m, d = self.model, self.data
+        if carry is not None:
+            adr = self._block_qadr[carry]
+            tcp, rot = self.tcp_pose()
+            offset = rot.T @ (d.qpos[adr:adr + 3] - tcp)
+            relative = rot.T @ quat_to_mat(d.qpos[adr + 3:adr + 7])
+        d.qpos[self._arm_qadr] = arm_q
+        mujoco.mj_forward(m, d)
+        if carry is not None:
+            tcp, rot = self.tcp_pose()
+            d.qpos[adr:adr + 3] = tcp + rot @ offset
+            d.qpos[adr + 3:adr + 7] = mat_to_quat(rot @ relative)
+            mujoco.mj_forward(m, d)
+
     # ----------------------------------------------------------------- stepping
     def step(self, action: np.ndarray, kind: ActionKind = "rel") -> tuple[dict, StepInfo]:
         """Apply one action for 1/15 s and return (observation, info).
