@@ -160,7 +160,7 @@ def test_colour_swap_recolours_red_and_blue_objects_and_words_together(physics_e
     class Frames:  # a red pixel in each of two 4x4 images; the second is shown swapped
         image_size = 4
 
-        def images(self, samples, index):
+        def images(self, samples, index, away=None):
             out = np.full((len(index), 4, 4, 3), 180, np.uint8)
             out[:, 1, 2] = (217, 31, 26)
             return out
