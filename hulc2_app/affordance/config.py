@@ -97,8 +97,9 @@ class TrainConfig:
     label_horizon: int = setting(30, "frames labelled before each interaction, within its window",
                                  flag="label-horizon", low=1)
     # the hand elsewhere in the image than at the labelled object (affordance/arm_away.py): against learning "where
-    # the hand is"; renders are made once before training (~10 ms a frame) and kept beside the cache
-    arm_away: float = setting(0.0, "share of training samples shown re-rendered from their recorded state with the "
+    # the hand is"; renders are made once before training (~10 ms a frame) and kept beside the cache. On by default:
+    # from chain start states it found the drawer in 73% instead of 0% (README, Affordances; docs/experiments.md)
+    arm_away: float = setting(0.5, "share of training samples shown re-rendered from their recorded state with the "
                                    "arm moved away (home or a random pose; the objects untouched; 0: off)",
                               flag="arm-away", low=0, high=1)
     # validate after an epoch once this many steps have passed since the last validation (and at
