@@ -387,6 +387,8 @@ class Recording:
             self._file.close()
             raise RecordingError(f"{name} changed while it was being opened ({type(exc).__name__}); try again") from exc
         self._chunks = sorted(index.chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        # the chunks' time spans as arrays: finding a frame's chunks is one vectorised test, not a loop over thousands
+        self._chunk_times = np.array([(c.message_start_time, c.message_end_time) for c in self._chunks], np.int64).reshape(-1, 2)
         self._topics = {c.id: c.topic for c in index.channels.values()}
 
     def __len__(self) -> int:
@@ -421,9 +423,13 @@ class Recording:
         """(topic, message) for the messages on topics logged in [start, stop), in log-time order (as mcap's reader
         gives them: chunks are merged, so ones that overlap in time still come in order). Unreadable on a bad chunk."""
         channels = {cid for cid, topic in self._topics.items() if topic in topics}
-        chunks = [c for c in self._chunks
-                  if (start is None or c.message_end_time >= start) and (stop is None or c.message_start_time < stop)
-                  and (not c.message_index_offsets or channels & c.message_index_offsets.keys())]
+        span = np.ones(len(self._chunks), bool)
+        if start is not None:
+            span &= self._chunk_times[:, 1] >= start
+        if stop is not None:
+            span &= self._chunk_times[:, 0] < stop
+        chunks = [c for c in (self._chunks[i] for i in np.flatnonzero(span))
+                  if not c.message_index_offsets or channels & c.message_index_offsets.keys()]
         pending: list[tuple[int, int, int, str, Message]] = []  # log time, chunk, place in it: the order to give them
         for order, entry in enumerate(chunks):
             while pending and pending[0][0] < entry.message_start_time:  # no later chunk holds anything before these
