@@ -15,6 +15,7 @@ import json
 import math
 import os
 import stat
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,14 +79,18 @@ def _shown(text: str) -> str:
     return repr(text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "...")
 
 
-def _control_hz(text: str | None) -> float | None:
-    """The control rate a metadata string gives, None unless it is a number in CONTROL_HZ_RANGE."""
+def _number(text: str | None, low: float, high: float) -> float | None:
+    """The number a metadata string gives (metadata is only text from a file), None unless it lies in [low, high]."""
     try:
         value = float(text)
     except (TypeError, ValueError):
         return None
-    low, high = CONTROL_HZ_RANGE
     return value if low <= value <= high else None  # NaN fails both
+
+
+def _control_hz(text: str | None) -> float | None:
+    """The control rate a metadata string gives, None unless it is a number in CONTROL_HZ_RANGE."""
+    return _number(text, *CONTROL_HZ_RANGE)
 
 
 def _start_ns(text: str | None) -> int | None:
@@ -218,15 +223,6 @@ def _damage(path: Path, metadata: dict[str, str]) -> str | None:
     return "; ".join(problems) or None
 
 
-def _number(text: str | None) -> float | None:
-    """A positive finite number from a metadata string, or None (metadata is only text from a file)."""
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        return None
-    return value if 0 < value < math.inf else None
-
-
 def _unreadable(path: Path, size: int, in_progress: bool, problem: str) -> RecordingSummary:
     return RecordingSummary(str(path), None, 0, 0.0, size, damaged=True, problem=problem, in_progress=in_progress)
 
@@ -338,7 +334,7 @@ def _summarise(path: Path, size: int, in_progress: bool, verify: bool) -> Record
     return RecordingSummary(
         str(path), metadata.get("recording_id"), frames, frames / (_control_hz(metadata.get("control_hz")) or _ASSUMED_HZ),
         size, counts, damaged=damaged, problem=problem, recovered=metadata.get("recovered") == "true",
-        in_progress=in_progress, metadata=metadata, lost=lost, real_rate_hz=_number(rate),
+        in_progress=in_progress, metadata=metadata, lost=lost, real_rate_hz=_number(rate, math.ulp(0.0), sys.float_info.max),
     )
 
 
