@@ -1,5 +1,5 @@
-"""The HULC++ agent on the real table with the demo checkpoints: predict once, approach only beyond epsilon,
-then the policy; the approach's steps stay outside the step budget."""
+"""The HULC++ agent on the real table with the demo checkpoints: predict, approach only beyond epsilon (a second
+look from above the target), then the policy; the approach's steps stay outside the step budget."""
 
 import shutil
 from dataclasses import replace
@@ -58,6 +58,43 @@ def test_a_hulc2_rollout_approaches_then_hands_over_and_the_approach_is_not_budg
     np.testing.assert_allclose(target, np.array(prediction["world"]) + style["offset"], atol=1e-9)
     # the hand was handed over at the target (the waypoint's 1 cm tolerance, and a little settling)
     assert np.linalg.norm(approached[-1] - target) < 0.015
+
+
+class _FirstLookAside:
+    """The demo model, its first prediction moved 12 cm along the table: a first look that misses."""
+
+    def __init__(self, predictor, shift=(0.0, 0.12, 0.0)):
+        self.predictor, self.shift, self.calls = predictor, np.asarray(shift), 0
+
+    def predict(self, rgb, text, calibration):
+        prediction = self.predictor.predict(rgb, text, calibration)
+        self.calls += 1
+        if self.calls > 1:
+            return prediction
+        world = prediction.world + self.shift
+        return replace(prediction, world=world, pixel=calibration.project(world)[:2])
+
+
+@pytest.mark.parametrize("second_look", [True, False])
+def test_the_second_look_from_above_the_target_corrects_the_descent(render_env, hulc2, second_look):
+    obs = _home(render_env)
+    truth = hulc2().approach.predictor.predict(obs["rgb_static"], TASK.eval[0],
+                                               render_env.camera_calibrations()["static"]).world
+    agent = hulc2(replace(DEFAULTS, second_look=second_look))
+    agent.approach.predictor = aside = _FirstLookAside(agent.approach.predictor)
+    agent.reset(TASK.eval[0], obs)
+    while agent.phase == "approach":
+        obs, _ = render_env.step(agent.act(obs))
+    info = agent.info()
+    hand = render_env.tcp_pose()[0]
+    offset = np.asarray(info["prediction"]["style"]["offset"])
+    if second_look:  # predicted again from above the wrong point: the hand went down to the block
+        assert aside.calls == 2 and np.linalg.norm(np.array(info["first_look"]["world"]) - truth) > 0.1
+        assert np.linalg.norm(np.array(info["prediction"]["world"]) - truth) < 0.02
+        assert np.linalg.norm(hand - (truth + offset)) < 0.03
+    else:
+        assert aside.calls == 1 and info["first_look"] is None
+        assert np.linalg.norm(hand - (truth + offset)) > 0.09
 
 
 def test_the_switch_rule_skips_the_approach_when_the_tcp_is_near_the_predicted_pixel(render_env, hulc2):

@@ -1,10 +1,11 @@
 """The HULC++ agent (the HULC++ paper, Mees et al. 2022): the affordance model says where, a model-based
 controller takes the hand there, the learned HULC policy does the interaction.
 
-Per instruction: predict the affordance once on the static image, aim at the predicted 3D point plus an
+Per instruction: predict the affordance on the static image, aim at the predicted 3D point plus an
 approach offset, and move there with top-down waypoints through a safe height (tasks/waypoints.py follow)
-only if the predicted pixel is more than epsilon pixels from the projected TCP; then hand over to the
-policy with the same instruction. The paper opens the gripper first; we set it the way play came to such
+only if the predicted pixel is more than epsilon pixels from the projected TCP; from above the target,
+predict again and descend to the new point if it moved (a second look, which the paper does not take); then
+hand over to the policy with the same instruction. The paper opens the gripper first; we set it the way play came to such
 an interaction, and turn the hand to play's heading where play's is the same every time (the affordance
 run's approach style, affordance/approach_style.py: closed to press or push, open to grasp; a held block
 stays held). A run without styles approaches the paper's way.
@@ -18,7 +19,7 @@ expert (the scripted skills, the ceiling) and approach (the model-based approach
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -73,6 +74,11 @@ class Hulc2Config:
     waypoint_steps: int = 200  # most steps one waypoint is tracked
     speed: float = 0.6  # fraction of the largest rel step
     open_steps: int = 7  # steps holding still with the gripper opening, when it was closed
+    # predict again from above the first target, at the transit height, and aim the descent at the new point
+    # when it moved more than second_look_m: the object in view with the hand near it, as in play's labelled
+    # frames (docs/experiments.md "A second look")
+    second_look: bool = True
+    second_look_m: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -116,21 +122,23 @@ def approach_waypoints(tcp: np.ndarray, target: np.ndarray | None, yaw: float, g
 
 
 class ModelBasedApproach:
-    """Predict once, then (beyond epsilon) the waypoint approach to the target; the shared part of hulc2 and
-    approach. Reads the live env for the TCP, the controller target and the static camera's calibration."""
+    """Predict, then (beyond epsilon) the waypoint approach to the target with a second look from above it; the
+    shared part of hulc2 and approach. Reads the live env for the TCP, the controller target and the static
+    camera's calibration."""
 
     def __init__(self, env: PlayTableEnv, predictor: Predictor, config: Hulc2Config = Hulc2Config()) -> None:
         self.env, self.predictor, self.config = env, predictor, config
         self.target: Target | None = None
         self.prediction: Prediction | None = None  # the model's full output (the heatmap), for display
+        self.first: Target | None = None  # the first look's target, when the second look moved the aim
+        self.first_prediction: Prediction | None = None
         self.steps = 0
         self.left: float | None = None  # m, the hand to its target once the approach is over (None: none ran)
         self._moving = False
         self._actions: Iterator[np.ndarray] = iter(())
 
-    def plan(self, instruction: str, obs: Observation) -> bool:
-        """Predict the affordance on obs and plan the approach; True when there is one to follow."""
-        image = obs.get("rgb_static")
+    def _predict(self, instruction: str, image: np.ndarray | None) -> Target:
+        """The prediction on the static image (rendered now when None) and where it aims; kept for display."""
         if image is None:  # the step before ran without images (a headless approach): render this state
             image = self.env.observe().get("rgb_static")
         if image is None:
@@ -138,14 +146,21 @@ class ModelBasedApproach:
         calibration = self.env.camera_calibrations()["static"]
         prediction = self.predictor.predict(image, instruction, calibration)
         self.prediction = prediction
-        tcp = self.env.tcp_pose()[0]
-        tcp_pixel = calibration.project(tcp)[:2]
+        tcp_pixel = calibration.project(self.env.tcp_pose()[0])[:2]
         style = getattr(prediction, "style", None)
         offset = style.offset if style is not None and style.offset is not None else self.config.offset
         target = np.clip(prediction.world + np.asarray(offset), *self.env.config.workspace)
         distance = float(np.linalg.norm(prediction.pixel - tcp_pixel))
-        self.target = Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target,
-                             tcp_pixel, distance, style.to_dict() if style is not None else None)
+        return Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target, tcp_pixel,
+                      distance, style.to_dict() if style is not None else None)
+
+    def plan(self, instruction: str, obs: Observation) -> bool:
+        """Predict the affordance on obs and plan the approach; True when there is one to follow."""
+        self.target = self._predict(instruction, obs.get("rgb_static"))
+        self.first, self.first_prediction = None, self.prediction
+        prediction, target, distance = self.prediction, self.target.target, self.target.distance_px
+        style = getattr(prediction, "style", None)
+        tcp = self.env.tcp_pose()[0]
         self.steps, self.left = 0, None
         shut = obs["robot_obs"][_GRIPPER_ACTION] < 0  # the gripper action in effect: -1 closed
         holding = shut and obs["robot_obs"][_GRIPPER_WIDTH] >= self.config.holding_width
@@ -158,8 +173,26 @@ class ModelBasedApproach:
             self._actions = iter(())
             return False
         waypoints = approach_waypoints(tcp, target if moving else None, yaw, grip, self.config, change)
-        self._actions = follow(self.env, iter(waypoints))
+        if moving and self.config.second_look:
+            self._actions = self._with_second_look(instruction, waypoints)
+        else:
+            self._actions = follow(self.env, iter(waypoints))
         return True
+
+    def _with_second_look(self, instruction: str, waypoints: list[Waypoint]) -> Iterator[np.ndarray]:
+        """Follow the waypoints to above the target, predict again there and, when the point moved more than
+        second_look_m, go across at this height above the new one and descend to it."""
+        *above, down = waypoints
+        yield from follow(self.env, iter(above))
+        first, second = self.target, self._predict(instruction, None)
+        if np.linalg.norm(second.world - first.world) <= self.config.second_look_m:
+            self.prediction = self.first_prediction  # the first look stays the one shown and aimed at
+            yield from follow(self.env, iter([down]))
+            return
+        self.first, self.target = first, second
+        height = max(self.env.tcp_pose()[0][2], second.target[2])
+        across = replace(down, pos=np.array([*second.target[:2], height]))
+        yield from follow(self.env, iter([across, replace(down, pos=second.target)]))
 
     def next_action(self) -> np.ndarray | None:
         """The approach's next rel action, None once it is over."""
@@ -203,7 +236,8 @@ class Hulc2Agent:
     def info(self) -> dict:
         target = self.approach.target
         return {"phase": self.phase, "prediction": target.to_dict() if target else None,
-                "steps": {APPROACH: self.approach.steps, POLICY: self._policy_steps}, "approach_left_m": self.approach.left}
+                "steps": {APPROACH: self.approach.steps, POLICY: self._policy_steps}, "approach_left_m": self.approach.left,
+                "first_look": self.approach.first.to_dict() if self.approach.first else None}
 
 
 class ApproachAgent:
