@@ -70,6 +70,7 @@ def _eval(args: argparse.Namespace) -> dict | None:
     if args.abstract:
         return _abstract(args)
 
+    from hulc2_app.agent.hulc2 import Hulc2Config
     from hulc2_app.evaluate.benchmark import BenchmarkSpec, run_benchmark
     from hulc2_app.evaluate.paraphrases import read_paraphrases
     from hulc2_app.evaluate.report import markdown, write_report
@@ -79,7 +80,8 @@ def _eval(args: argparse.Namespace) -> dict | None:
     paraphrases = read_paraphrases(args.paraphrases) if args.paraphrases else {}
     summaries = []
     for kind in dict.fromkeys(args.agent):  # each kind once, in the order given, on the same chains
-        spec = BenchmarkSpec(kind, *agent_checkpoints(kind, args), args.seed, args.max_steps, paraphrases, args.record)
+        spec = BenchmarkSpec(kind, *agent_checkpoints(kind, args), args.seed, args.max_steps, paraphrases, args.record,
+                             config=Hulc2Config(second_look=not args.no_second_look))
         with tqdm(total=args.chains, desc=f"eval {kind}", unit="chain", file=sys.stderr, disable=args.quiet) as bar:
             summaries.append(run_benchmark(spec, args.chains, args.workers, progress=lambda _: bar.update()))
     files = write_report(summaries, args.report) if args.report else []
@@ -149,6 +151,8 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--record", help="folder: each chain written as a recording (opens in the Recordings tab)")
     p.add_argument("--report", help="write the chart and tables to this .html or .md file")
     p.add_argument("--why", action="store_true", help="print each chain's failure and its cause")
+    p.add_argument("--no-second-look", action="store_true", help="hulc2, approach: predict once, as the paper "
+                                                                 "does (default: again from above the first target)")
     p.add_argument("--abstract", metavar="FILE", help="instead of chains: a JSON list of abstract instructions "
                                                       "(instruction, seed, expected end state), each planned and run in "
                                                       "closed loop: plans that parse, subgoals in a row, end states reached")

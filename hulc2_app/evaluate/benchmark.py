@@ -203,6 +203,7 @@ def summarize(spec: BenchmarkSpec, results: list[dict], workers: int, wall_s: fl
     return {
         "agent": spec.kind, "affordance": spec.affordance, "policy": spec.policy, "seed": spec.seed,
         "chains": len(results), "max_steps": spec.max_steps, "workers": workers,
+        "second_look": spec.config.second_look if spec.kind in ("hulc2", "approach") else None,
         "paraphrases": sorted(spec.paraphrases) if spec.paraphrases else "held-out",
         "success_at": {str(k + 1): rate for k, rate in enumerate(rates)}, "average_length": average,
         "tasks": dict(sorted(per_task.items())), "failures": dict(causes.most_common()),
