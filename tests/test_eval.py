@@ -151,6 +151,15 @@ def test_the_eval_and_report_commands(tmp_path):
         assert "Traceback" not in refused.stderr
 
 
+def test_no_second_look_is_said_in_the_summary():
+    out = _cli("eval", "--agent", "approach", "expert", "--chains", "1", "--seed", "4", "--affordance",
+               DEMO["affordance"], "--no-second-look", "--quiet", "--json")
+    assert out.returncode == 0, out.stderr
+    approach, expert = json.loads(out.stdout)["agents"]
+    assert (approach["second_look"], expert["second_look"]) == (False, None)
+    assert approach["results"][0]["runs"][0]["approach_steps"] > 0
+
+
 def test_the_yardstick_finds_a_press_by_a_hand_that_stayed_closed_since_the_last_one(physics_env):
     """After pushing the slider the closed fingers still touch its knob: the drawer's handle, touched next
     without the hand opening in between, is a new press (it was no interaction at all before)."""
