@@ -125,10 +125,10 @@ def test_collect_names_the_tasks_that_failed():
 
 
 def test_a_training_result_shows_its_figures_in_their_units():
-    best = json.loads((ROOT / "models" / "demo-affordance" / "metrics.json").read_text())
+    best = {"epoch": 2, "step": 1324, "val_pixel_error": 0.93712, "val_depth_error_m": 0.0031468, "elapsed_s": 2533.2}
     out = render({"checkpoint": "models/demo-affordance", "train_samples": 5000, "best": best}, "train affordance")
     assert re.search(r"^  val_pixel_error: +0\.937 px$", out, re.M)
     assert re.search(r"^  val_depth_error_m: +0\.315 cm$", out, re.M) and "elapsed_s:         42 min 13 s" in out
-    policy = json.loads((ROOT / "models" / "demo-policy" / "metrics.json").read_text())
+    policy = {"step": 10000, "val_nll": 20.81, "val_gripper_accuracy": 0.98585}
     assert re.search(r"^  val_gripper_accuracy: +98\.6%$", render({"best": policy}, "train policy"), re.M)
     assert render({"report": ["results.html"]}, "report") == "report: results.html"  # `eval`'s report command
