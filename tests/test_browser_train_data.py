@@ -24,6 +24,7 @@ from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.data_jobs import DataJobs
 from hulc2_app.ui.data_panel import DataSummary, data_markdown
 from hulc2_app.ui.errors import UserError
+from hulc2_app.wording import figure
 
 ROOT = Path(__file__).parents[1]
 
@@ -142,7 +143,9 @@ def test_the_runs_table_shows_figures_side_by_side_and_why_a_run_is_active(data_
     for header in ("pixel error (px)", "depth error (cm)", "score"):
         table.locator("th", has_text=header).first.wait_for(timeout=10000)
     demo, worse = table.locator("tr", has_text="demo-affordance"), table.locator("tr", has_text="worse-affordance")
-    for row, figures in ((demo, ("0.937", "0.315", "0.222")), (worse, ("4.5", "2.1", "1.26"))):
+    best = json.loads((ROOT / "models" / "demo-affordance" / "metrics.json").read_text())
+    shown = (figure(best["val_pixel_error"]), figure(100 * best["val_depth_error_m"]), figure(best["score"]))
+    for row, figures in ((demo, shown), (worse, ("4.5", "2.1", "1.26"))):
         for value in figures:
             row.locator("td", has_text=value).first.wait_for(timeout=10000)
     demo.get_by_text("active (best kept evaluation)").wait_for(timeout=10000)
