@@ -5,8 +5,8 @@ Per instruction: predict the affordance on the static image, aim at the predicte
 approach offset, and move there with top-down waypoints through a safe height (tasks/waypoints.py follow)
 only if the predicted pixel is more than epsilon pixels from the projected TCP; from above the target,
 predict again and descend to the new point if it moved (a second look, which the paper does not take); then
-hand over to the policy with the same instruction. The paper opens the gripper first; we set it the way play came to such
-an interaction, and turn the hand to play's heading where play's is the same every time (the affordance
+hand over to the policy with the same instruction. The paper opens the gripper first; we set it the way play
+came to such an interaction, and turn the hand to play's heading where play's is the same every time (the affordance
 run's approach style, affordance/approach_style.py: closed to press or push, open to grasp; a held block
 stays held). A run without styles approaches the paper's way.
 The approach's steps report phase "approach", which the rollout does not count against the step budget
@@ -131,36 +131,33 @@ class ModelBasedApproach:
         self.target: Target | None = None
         self.prediction: Prediction | None = None  # the model's full output (the heatmap), for display
         self.first: Target | None = None  # the first look's target, when the second look moved the aim
-        self.first_prediction: Prediction | None = None
         self.steps = 0
         self.left: float | None = None  # m, the hand to its target once the approach is over (None: none ran)
         self._moving = False
         self._actions: Iterator[np.ndarray] = iter(())
 
-    def _predict(self, instruction: str, image: np.ndarray | None) -> Target:
-        """The prediction on the static image (rendered now when None) and where it aims; kept for display."""
+    def _predict(self, instruction: str, image: np.ndarray | None) -> tuple[Prediction, Target]:
+        """The prediction on the static image (rendered now when None) and where it aims."""
         if image is None:  # the step before ran without images (a headless approach): render this state
             image = self.env.observe().get("rgb_static")
         if image is None:
             raise Hulc2Error("the HULC++ agent needs the static camera's image; this environment does not render")
         calibration = self.env.camera_calibrations()["static"]
         prediction = self.predictor.predict(image, instruction, calibration)
-        self.prediction = prediction
         tcp_pixel = calibration.project(self.env.tcp_pose()[0])[:2]
         style = getattr(prediction, "style", None)
         offset = style.offset if style is not None and style.offset is not None else self.config.offset
         target = np.clip(prediction.world + np.asarray(offset), *self.env.config.workspace)
         distance = float(np.linalg.norm(prediction.pixel - tcp_pixel))
-        return Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target, tcp_pixel,
-                      distance, style.to_dict() if style is not None else None)
+        return prediction, Target(prediction.pixel, prediction.depth, prediction.sigma, prediction.world, target,
+                                  tcp_pixel, distance, style.to_dict() if style is not None else None)
 
     def plan(self, instruction: str, obs: Observation) -> bool:
         """Predict the affordance on obs and plan the approach; True when there is one to follow."""
-        self.target = self._predict(instruction, obs.get("rgb_static"))
-        self.first, self.first_prediction = None, self.prediction
-        prediction, target, distance = self.prediction, self.target.target, self.target.distance_px
-        style = getattr(prediction, "style", None)
-        tcp = self.env.tcp_pose()[0]
+        self.prediction, self.target = self._predict(instruction, obs.get("rgb_static"))
+        self.first = None
+        style = getattr(self.prediction, "style", None)
+        target, distance, tcp = self.target.target, self.target.distance_px, self.env.tcp_pose()[0]
         self.steps, self.left = 0, None
         shut = obs["robot_obs"][_GRIPPER_ACTION] < 0  # the gripper action in effect: -1 closed
         holding = shut and obs["robot_obs"][_GRIPPER_WIDTH] >= self.config.holding_width
@@ -184,12 +181,11 @@ class ModelBasedApproach:
         second_look_m, go across at this height above the new one and descend to it."""
         *above, down = waypoints
         yield from follow(self.env, iter(above))
-        first, second = self.target, self._predict(instruction, None)
-        if np.linalg.norm(second.world - first.world) <= self.config.second_look_m:
-            self.prediction = self.first_prediction  # the first look stays the one shown and aimed at
-            yield from follow(self.env, iter([down]))
+        prediction, second = self._predict(instruction, None)
+        if np.linalg.norm(second.world - self.target.world) <= self.config.second_look_m:
+            yield from follow(self.env, iter([down]))  # the first look stays the one shown and aimed at
             return
-        self.first, self.target = first, second
+        self.first, self.prediction, self.target = self.target, prediction, second
         height = max(self.env.tcp_pose()[0][2], second.target[2])
         across = replace(down, pos=np.array([*second.target[:2], height]))
         yield from follow(self.env, iter([across, replace(down, pos=second.target)]))
