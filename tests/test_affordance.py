@@ -285,3 +285,66 @@ def test_the_depth_is_read_at_the_argmax_unless_told_and_old_runs_still_load(tmp
         saved_run(tmp_path / name, {**model.config.to_dict(), **change}, model)
         with pytest.raises(CheckpointError, match="cannot build"):
             AffordancePredictor(tmp_path / name, encoder=encoder)
+
+
+def test_the_pixel_language_depth_head_tells_a_release_above_a_block_from_its_grasp():
+    """At each pixel two instructions mean two heights (a grasp of a block, a release above it): the pixel head
+    can only learn their mean there, the pixel-language head learns both."""
+    from dataclasses import replace
+
+    from torch.nn import functional as F
+
+    torch.manual_seed(0)
+    n = 32
+    uv = torch.from_numpy(np.random.default_rng(0).uniform(8, 56, (n, 2)).astype(np.float32)).repeat(2, 1)
+    stack = torch.arange(2 * n) >= n
+    language = torch.randn(2, 384)[stack.long()]
+    depth = torch.where(stack, -1.0, 1.0)  # normalised: the release is nearer the camera
+    errors = {}
+    for head in ("pixel", "pixel-language"):
+        model = AffordanceNet(replace(TINY, depth_head=head))
+        with torch.no_grad():
+            features = model.encode(torch.full((2 * n, 3, 64, 64), 0.8))
+        optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(200):
+            _, mu, log_sigma = model.decode(features, language, uv)
+            loss = F.gaussian_nll_loss(mu, depth, torch.exp(2 * log_sigma))
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        errors[head] = float((mu.detach() - depth).abs().median())
+    assert errors["pixel"] > 0.8 and errors["pixel-language"] < 0.2, errors
+
+
+def test_a_run_can_start_from_another_and_keep_its_encoder_frozen(tmp_path):
+    """--init copies the weights that fit (a new depth head starts fresh); a frozen encoder comes out of training
+    bit for bit, BatchNorm statistics included, so a policy's features of it keep their key; the decoder learns."""
+    from dataclasses import replace
+
+    from hulc2_app.affordance.config import TrainConfig
+    from hulc2_app.affordance.runs import load_weights
+    from hulc2_app.affordance.train import train
+    from hulc2_app.policy.encoders import AffordanceReadout
+    from hulc2_app.training.settings import ConfigError
+
+    data = _toy_data()
+    embeddings = {"open the drawer": np.ones(384, np.float32)}
+    quiet = open(os.devnull, "w")
+    train(data, embeddings, tmp_path / "first", TrainConfig(epochs=2, batch_size=8, model=TINY), "toy", log=quiet)
+    key = AffordanceReadout(tmp_path / "first").key
+    frozen = TrainConfig(epochs=3, batch_size=8, model=replace(TINY, depth_head="pixel-language"),
+                         image_encoder="frozen", lr=1e-2)
+    train(data, embeddings, tmp_path / "second", frozen, "toy", log=quiet, init=tmp_path / "first")
+    first, second = AffordanceNet(TINY), AffordanceNet(frozen.model)
+    load_weights(first, tmp_path / "first" / "model.pt")
+    load_weights(second, tmp_path / "second" / "model.pt")
+    a, b = first.state_dict(), second.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("encoder."))
+    assert not all(torch.equal(a[k], b[k]) for k in a if k.startswith("up."))
+    assert AffordanceReadout(tmp_path / "second").key == key
+    assert json.loads((tmp_path / "second" / "config.json").read_text())["init"] == str(tmp_path / "first")
+    with pytest.raises(ConfigError, match="needs --init"):
+        train(data, embeddings, tmp_path / "third", frozen, "toy", log=quiet)
+    wider = replace(frozen, model=replace(frozen.model, width=16))
+    with pytest.raises(ConfigError, match="same image size and width"):
+        train(data, embeddings, tmp_path / "fourth", wider, "toy", log=quiet, init=tmp_path / "first")

@@ -278,6 +278,7 @@ def test_a_failing_cache_build_leaves_no_building_folder(short_recording, tmp_pa
     (("--counterfactual-weight", "nan"), "--counterfactual-weight"), (("--colour-swap", "nan"), "--colour-swap"),
     (("--data-fraction", "nan"), "--data-fraction"), (("--val-fraction", "nan"), "--val-fraction"),
     (("--seed", "-1"), "--seed"), (("--epochs", "0"), "--epochs"),
+    (("--image-encoder", "frozen"), "needs --init"), (("--init", "/nonexistent-run"), "not an affordance checkpoint"),
 ])
 def test_train_refuses_bad_numbers_before_loading_data(short_recording, tmp_path, flags, word):
     out = tmp_path / "run"

@@ -14,7 +14,9 @@ from typing import Any
 from hulc2_app.training.device import DEVICES
 from hulc2_app.training.settings import ConfigError, FormField, check_settings, setting, split_values
 
-DEPTH_HEADS = ("pixel", "reference")
+DEPTH_HEADS = ("pixel-language", "pixel", "reference")
+PIXEL_HEADS = ("pixel-language", "pixel")  # the heads that read the depth at a pixel (model.pixel_code)
+IMAGE_ENCODER = ("train", "frozen")
 DECODER_BLOCKS = 5  # the U-Net's up-blocks: four skips (layer3 .. stem), then full resolution
 
 
@@ -42,11 +44,13 @@ class AffordanceConfig:
     conditioned_blocks: int = setting(3, "decoder blocks the language multiplies", low=0, high=DECODER_BLOCKS)
     depth_hidden: int = setting(256, "hidden units of the depth head", low=1)
     # "pixel": the depth is learnt as a function of where the object is in the fixed static camera's image
-    # (the label pixel in training, the argmax when predicting); "reference": an MLP on the bottleneck and
-    # the language, as the HULC++ paper, which overfits on an hour of play (README, Affordances)
+    # (the label pixel in training, the argmax when predicting); "pixel-language": of that and the instruction, since
+    # a release above a block and a grasp of that block lie at nearly one pixel (README, Affordances); "reference":
+    # an MLP on the bottleneck and the language, as the HULC++ paper, which overfits on an hour of play
     depth_head: str = setting("pixel", "pixel: the depth is learnt as a function of the object's pixel (the camera "
-                                       "is fixed); reference: an MLP on the bottleneck and the language (the HULC++ "
-                                       "paper's)", flag="depth-head", choices=DEPTH_HEADS)
+                                       "is fixed); pixel-language: of its pixel and the instruction; reference: an "
+                                       "MLP on the bottleneck and the language (the HULC++ paper's)",
+                              flag="depth-head", choices=DEPTH_HEADS)
     # the pixel head's input: sines and cosines at 1, 2, 4, 8 cycles per image (6 fits noise)
     depth_octaves: int = setting(4, "frequencies of the pixel depth head's input", low=0, high=12)
 
@@ -109,6 +113,11 @@ class TrainConfig:
     # the HULC++ paper's figures as targets, which scale the two errors in train.selection_score
     target_pixel_error: float = setting(8.0, "pixel error target (200 px image) of model selection", low=0, low_open=True)
     target_depth_error_m: float = setting(0.03, "depth error target (m) of model selection", low=0, low_open=True)
+    # "frozen" trains the decoder and heads on an --init run's encoder: policies read that encoder's features
+    # (policy/encoders.py), so they stay valid and need no retraining
+    image_encoder: str = setting("train", "train: every weight learns; frozen: the image encoder keeps its weights "
+                                          "(from --init), so policies trained on its features stay valid",
+                                 flag="image-encoder", choices=IMAGE_ENCODER)
     seed: int = setting(0, "seed of the split, the initial weights and the augmentation", flag="seed", low=0)
     device: str = setting("auto", "where to train: auto (CUDA when present, else the CPU), cpu or cuda",
                           flag="device", choices=DEVICES)

@@ -1,6 +1,6 @@
 """AffordanceNet: ResNet-18-style encoder (from scratch), U-Net decoder conditioned on language in its
 first three blocks (LingUNet-style), a per-pixel logit head and a Gaussian depth head (the HULC++ paper, Mees et al.),
-by default one that reads the depth off the object's pixel rather than off the bottleneck.
+by default one that reads the depth off the object's pixel and the instruction rather than off the bottleneck.
 
 No torchvision: the small conv nets are written here.
 """
@@ -11,7 +11,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hulc2_app.affordance.config import AffordanceConfig
+from hulc2_app.affordance.config import PIXEL_HEADS, AffordanceConfig
+
+DEPTH_WORDS = 16  # the instruction's share of the pixel-language depth head's input
 
 
 class BasicBlock(nn.Module):
@@ -96,8 +98,11 @@ class AffordanceNet(nn.Module):
         self.film = nn.ModuleList(
             [nn.Linear(config.language_hidden, c) for c in config.decoder_channels[: config.conditioned_blocks]])
         self.head = nn.Conv2d(cin, 1, 3, 1, 1)
-        if config.depth_head == "pixel":
-            self.depth_at = nn.Sequential(nn.Linear(2 + 4 * config.depth_octaves, config.depth_hidden),
+        if config.depth_head in PIXEL_HEADS:
+            words = DEPTH_WORDS if config.depth_head == "pixel-language" else 0
+            # the instruction in a few numbers: a release above a block and a grasp of it lie at nearly one pixel
+            self.depth_words = nn.Linear(config.language_hidden, words) if words else None
+            self.depth_at = nn.Sequential(nn.Linear(2 + 4 * config.depth_octaves + words, config.depth_hidden),
                                           nn.ReLU(inplace=True), nn.Linear(config.depth_hidden, 2))
         else:
             bottleneck = c[4] * (config.image_size // 32) ** 2
@@ -117,7 +122,7 @@ class AffordanceNet(nn.Module):
     def decode(self, features: list[torch.Tensor], language: torch.Tensor, where: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(logits, depth mu, depth log sigma) for encoded images and instruction embeddings. The pixel
-        head gives the depth at `where` (B, 2: pixel (u, v) of the model's image, continuous, a pixel's
+        heads give the depth at `where` (B, 2: pixel (u, v) of the model's image, continuous, a pixel's
         centre at +0.5), by default at the heatmap's argmax; the reference head ignores `where`."""
         stem, l1, l2, l3, l4 = features
         lang = F.relu(self.language(language))
@@ -127,12 +132,15 @@ class AffordanceNet(nn.Module):
             if i < len(self.film):  # language multiplies the features, tiled over H x W
                 x = x * self.film[i](lang)[:, :, None, None]
         logits = self.head(x).squeeze(1)
-        if self.config.depth_head == "pixel":
+        if self.config.depth_head in PIXEL_HEADS:
             size = logits.shape[-1]
             if where is None:
                 flat = logits.detach().flatten(1).argmax(dim=1)
                 where = torch.stack([flat % size, flat // size], dim=1) + 0.5
-            mu, log_sigma = self.depth_at(pixel_code(where.to(lang.dtype) / size, self.config.depth_octaves)).unbind(1)
+            code = pixel_code(where.to(lang.dtype) / size, self.config.depth_octaves)
+            if self.depth_words is not None:
+                code = torch.cat([code, self.depth_words(lang)], dim=1)
+            mu, log_sigma = self.depth_at(code).unbind(1)
         else:
             h = F.relu(self.depth1(torch.cat([l4.flatten(1), lang], dim=1)))
             mu, log_sigma = self.depth2(torch.cat([h, lang], dim=1)).unbind(dim=1)

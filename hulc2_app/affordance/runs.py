@@ -115,6 +115,19 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     model.load_state_dict(state)  # copies into the model's float32 parameters
 
 
+def load_initial_weights(model: torch.nn.Module, folder: str | Path) -> list[str]:
+    """Start a model from another run's weights (`train affordance --init`): every weight of the same name and
+    shape is copied; returns the names of the model's weights that were not (they keep their fresh values), so
+    a new head can start on an old run's encoder. CheckpointError when the run cannot be read."""
+    folder = Path(folder)
+    read_config(folder)
+    state = _read_weights(folder / WEIGHTS)
+    own = model.state_dict()
+    fitting = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(fitting, strict=False)
+    return sorted(own.keys() - fitting.keys())
+
+
 def check_run(folder: str | Path) -> dict:
     """A run's config, once everything predicting needs is known to load: the config, the model it
     describes, weights that fit it (shapes only) and a kept evaluation that can be listed."""

@@ -23,12 +23,12 @@ from torch import nn
 
 from hulc2_app.affordance.approach_style import approach_styles, write_styles
 from hulc2_app.affordance.colour_swap import colour_swapped, swap_colours
-from hulc2_app.affordance.config import TrainConfig
+from hulc2_app.affordance.config import PIXEL_HEADS, TrainConfig
 from hulc2_app.affordance.counterfactual import counterfactuals
 from hulc2_app.affordance.dataset import AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
 from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
-from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, save_weights
+from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, load_initial_weights, save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.distributed import Runtime
 from hulc2_app.training.events import EventLog
@@ -122,13 +122,19 @@ class TrainingPass(nn.Module):
     instructions (the depth read at `place`) and, on `rows`, with counterfactual ones. One module, so that
     DDP (training/distributed.py) sees both decoder passes and averages their gradients."""
 
-    def __init__(self, model: AffordanceNet) -> None:
+    def __init__(self, model: AffordanceNet, frozen_encoder: bool = False) -> None:
         super().__init__()
         self.model = model
+        self.frozen_encoder = frozen_encoder
 
     def forward(self, image: torch.Tensor, language: torch.Tensor, place: torch.Tensor, rows: np.ndarray,
                 other_language: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        features = self.model.encode(image)  # shared by the instruction and its counterfactual
+        if self.frozen_encoder:  # its BatchNorm statistics too stay as they were: they shape the policy's features
+            self.model.encoder.eval()
+            with torch.no_grad():
+                features = self.model.encode(image)
+        else:
+            features = self.model.encode(image)  # shared by the instruction and its counterfactual
         logits, mu, log_sigma = self.model.decode(features, language, where=place)
         other = self.model.decode([f[rows] for f in features], other_language)[0] if len(rows) else None
         return logits, mu, log_sigma, other
@@ -153,9 +159,14 @@ def train_step(step_model: nn.Module, optimiser: torch.optim.Optimizer, config: 
 
 
 def _parameter_groups(model: AffordanceNet, config: TrainConfig) -> list[dict]:
-    """The optimiser's groups: everything at lr, a pixel depth head at depth_lr (both follow the schedule)."""
-    head = list(model.depth_at.parameters()) if config.model.depth_head == "pixel" else []
+    """The optimiser's groups: everything that learns at lr, a pixel depth head at depth_lr (both follow the
+    schedule); a frozen encoder's weights are in none."""
+    head = []
+    if config.model.depth_head in PIXEL_HEADS:
+        head = [*model.depth_at.parameters(), *(model.depth_words.parameters() if model.depth_words else ())]
     own = {id(p) for p in head}
+    if config.image_encoder == "frozen":
+        own |= {id(p) for p in model.encoder.parameters()}
     groups = [{"params": [p for p in model.parameters() if id(p) not in own], "lr_scale": 1.0}]
     return groups + ([{"params": head, "lr_scale": config.depth_lr / config.lr}] if head else [])
 
@@ -166,20 +177,35 @@ def selection_score(metrics: dict, config: TrainConfig) -> float:
             + metrics["val_depth_error_m"] / config.target_depth_error_m)
 
 
+def start_model(config: TrainConfig, init: str | Path | None = None) -> AffordanceNet:
+    """A new model, started from the run `init`'s weights where its names and shapes fit (a new depth head
+    starts fresh); ConfigError when a frozen encoder would not come whole from an --init run."""
+    seed_everything(config.seed)
+    model = AffordanceNet(config.model)
+    fresh = load_initial_weights(model, init) if init is not None else None
+    if config.image_encoder == "frozen" and (fresh is None or any(k.startswith("encoder.") for k in fresh)):
+        raise ConfigError("a frozen image encoder needs --init: a run of the same image size and width to take it "
+                          "from", "image_encoder")
+    if config.image_encoder == "frozen":
+        model.encoder.requires_grad_(False)
+    return model
+
+
 def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Path, config: TrainConfig,
-          language_model: str, log=sys.stdout, runtime: Runtime | None = None) -> dict:
+          language_model: str, log=sys.stdout, runtime: Runtime | None = None, init: str | Path | None = None
+          ) -> dict:
     """Train, validating every eval_every_steps (at epoch ends); the model with the best selection_score
     is kept. With a minutes budget no epoch starts that would end, validated, past it. `runtime` is this
     process's device and place under torchrun (training/distributed.py); by default one process on
-    config.device. Returns the kept evaluation (empty on ranks other than 0, which do not validate)."""
+    config.device. `init`: a run to start from (start_model). Returns the kept evaluation (empty on ranks
+    other than 0, which do not validate)."""
     runtime = runtime or Runtime(choose_device(config.device))
     if config.batch_size < runtime.world_size:
         raise ConfigError(f"batch size must be at least the number of training processes ({runtime.world_size})")
-    seed_everything(config.seed)
+    model = start_model(config, init).to(runtime.device)
     rng = np.random.default_rng(config.seed + runtime.rank)  # rank 0 draws the epoch orders (Runtime.shared)
-    model = AffordanceNet(config.model).to(runtime.device)
     optimiser = torch.optim.Adam(_parameter_groups(model, config), lr=config.lr)
-    step_model = runtime.wrap(TrainingPass(model))
+    step_model = runtime.wrap(TrainingPass(model, frozen_encoder=config.image_encoder == "frozen"))
     depth_mean = float(np.mean(data.train.depth))
     depth_std = float(np.std(data.train.depth) + 1e-3)
     run = RunFolder(out) if runtime.is_main else None
@@ -189,7 +215,8 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
         run.write_config({"format_version": FORMAT_VERSION, "kind": KIND, "language_model": language_model,
                           "depth_mean": depth_mean, "depth_std": depth_std, "train": asdict(config),
                           "model": config.model.to_dict(), "train_samples": len(data.train),
-                          "val_samples": len(data.val), "device": str(runtime.device),
+                          "val_samples": len(data.val), "init": None if init is None else str(init),
+                          "device": str(runtime.device),
                           "processes": runtime.world_size})
     steps_per_epoch = max(1, len(data.train) // config.batch_size)
     total = config.epochs * steps_per_epoch

@@ -57,6 +57,12 @@ def _train(args: argparse.Namespace) -> dict | None:
         config = training_config(values_from(args, TrainConfig, AffordanceConfig))
     except ConfigError as exc:
         raise UsageError(on_command_line(exc, TrainConfig, AffordanceConfig)) from None
+    if config.image_encoder == "frozen" and not args.init:
+        raise UsageError("--image-encoder frozen needs --init RUN: the run whose encoder to keep")
+    if args.init:
+        from hulc2_app.affordance.runs import read_config
+
+        read_config(args.init)  # CheckpointError before the labels are extracted: not a run this version reads
     from hulc2_app.affordance.train import texts_to_embed, train  # torch: seconds, so after the checks
     from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
     from hulc2_app.training.distributed import training_runtime
@@ -72,7 +78,7 @@ def _train(args: argparse.Namespace) -> dict | None:
         texts = texts_to_embed(data)
         embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
         best = train(data, embeddings, out, config, DEFAULT_MODEL, log=sys.stderr if args.json else sys.stdout,
-                     runtime=runtime)
+                     runtime=runtime, init=args.init)
     if not runtime.is_main:
         return None  # rank 0 reports the run
     return {"checkpoint": out, "train_samples": len(data.train), "val_samples": len(data.val), "best": best}
@@ -167,6 +173,8 @@ def add_commands(add: AddCommand) -> None:
     p = add("train", "train the affordance model from the recordings", _train, kind="affordance")
     p.add_argument("--recordings", default=FOLDERS.recordings)
     p.add_argument("--out", help="run folder (default: models/affordance-<time>)")
+    p.add_argument("--init", metavar="RUN", help="start from this run's weights where they fit the model (a new "
+                                                  "depth head starts fresh); with --image-encoder frozen, its encoder")
     add_arguments(p, TrainConfig, AffordanceConfig)  # the settings' flags, defaults and help (affordance/config.py)
     p = add("evaluate", "an affordance model's validation errors and language check on recordings, or with "
                         "--chains its errors from the start states of seeded chains", _evaluate, kind="affordance")

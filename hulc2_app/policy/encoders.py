@@ -13,13 +13,16 @@ training of 32-frame windows runs at ~4 windows/s on two cores. Each camera has 
   hand's frame, taken from the recorded state, weighted by nearness), then frozen
   (policy/gripper_encoder.py). Any affordance run can be read out on the gripper images instead.
 
-An encoder's key (features.encoder_key of its checkpoint's files, plus the readout) names its feature
-arrays, so a retrained encoder gets new arrays and never reads the old ones. Live frames are resized to
-the cache's size first (record/cache.py resize_image), so the app feeds a policy what training fed it.
+An encoder's key names its feature arrays, so a retrained encoder gets new arrays and never reads the old
+ones: for the gripper encoder a hash of its checkpoint's files (features.encoder_key), for an affordance run a hash
+of the weights the readout runs and the input size, plus the readout, so an affordance run whose decoder or depth
+head was retrained on a frozen encoder (`train affordance --image-encoder frozen`) keeps its policies valid. Live
+frames are resized to the cache's size first (record/cache.py resize_image), so the app feeds a policy what training fed it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from collections.abc import Mapping
@@ -36,7 +39,7 @@ from hulc2_app.affordance.preprocess import preprocess
 from hulc2_app.affordance.runs import build_model, load_weights, read_config
 from hulc2_app.policy.gripper_encoder import EncoderError, GripperEncoder
 from hulc2_app.record.cache import CacheConfig, CachedRecording, resize_image
-from hulc2_app.record.features import CAMERAS, FeatureArray, build_features, encoder_key
+from hulc2_app.record.features import CAMERAS, FeatureArray, build_features
 from hulc2_app.training.device import choose_device
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS
 
@@ -80,7 +83,7 @@ class AffordanceReadout:
         encoder = model.encoder
         self.layers = nn.Sequential(encoder.stem, encoder.pool, *encoder.layers[: self.stage]).to(self.device).eval()
         self.mean, self.std = model.mean.to(self.device), model.std.to(self.device)
-        self.key = f"{encoder_key(folder / CONFIG, folder / WEIGHTS)}-{readout}"
+        self.key = f"{readout_key(self.layers, self.image_size)}-{readout}"
         self.dim = encoder.channels[self.stage] * self.grid ** 2
 
     @torch.inference_mode()
@@ -88,6 +91,16 @@ class AffordanceReadout:
         x = preprocess(images, self.image_size).to(self.device)
         h = self.layers((x - self.mean) / self.std)
         return F.adaptive_avg_pool2d(h, self.grid).flatten(1).float().cpu().numpy()
+
+
+def readout_key(layers: nn.Module, image_size: int) -> str:
+    """A hash of everything a readout's features depend on: its layers' weights and statistics, by name, and
+    the input size."""
+    digest = hashlib.sha256(str(image_size).encode())
+    for name, value in layers.state_dict().items():
+        digest.update(name.encode())
+        digest.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 def encoder_folder(stored: str, run: str | Path) -> Path:
