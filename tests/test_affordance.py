@@ -330,12 +330,13 @@ def test_a_run_can_start_from_another_and_keep_its_encoder_frozen(tmp_path):
     data = _toy_data()
     embeddings = {"open the drawer": np.ones(384, np.float32)}
     quiet = open(os.devnull, "w")
-    train(data, embeddings, tmp_path / "first", TrainConfig(epochs=2, batch_size=8, model=TINY), "toy", log=quiet)
+    pixel = replace(TINY, depth_head="pixel")
+    train(data, embeddings, tmp_path / "first", TrainConfig(epochs=2, batch_size=8, model=pixel), "toy", log=quiet)
     key = AffordanceReadout(tmp_path / "first").key
     frozen = TrainConfig(epochs=3, batch_size=8, model=replace(TINY, depth_head="pixel-language"),
                          image_encoder="frozen", lr=1e-2)
     train(data, embeddings, tmp_path / "second", frozen, "toy", log=quiet, init=tmp_path / "first")
-    first, second = AffordanceNet(TINY), AffordanceNet(frozen.model)
+    first, second = AffordanceNet(pixel), AffordanceNet(frozen.model)
     load_weights(first, tmp_path / "first" / "model.pt")
     load_weights(second, tmp_path / "second" / "model.pt")
     a, b = first.state_dict(), second.state_dict()

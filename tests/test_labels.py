@@ -70,7 +70,8 @@ def test_a_release_labels_placing_and_a_window_is_labelled_only_by_its_own_inter
         assert window_interaction(found, l0, l1) is grasp and window_interaction(found, b0, b1) is button
         # a window that starts while the block is still carried is about the press, not the release before it
         assert window_interaction(found, release.frame - 10, b1) is button
-        assert window_interaction(found, l0, p1) is grasp  # picked and placed inside one window: the grasp
+        assert window_interaction(found, l0, p1) is grasp  # picked and released inside one window (a rotation)
+        assert window_interaction(found, l0, p1, task=place.name) is release  # a pick and place: the place
         store = AnnotationStore(tmp_path / "place.sqlite3")
         store.register_recording(rec.recording_id, path, len(rec), rec.control_hz)
         store.add(rec.recording_id, p0, p1, place.train[0], task=place.name, source="auto")

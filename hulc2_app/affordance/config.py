@@ -47,7 +47,7 @@ class AffordanceConfig:
     # (the label pixel in training, the argmax when predicting); "pixel-language": of that and the instruction, since
     # a release above a block and a grasp of that block lie at nearly one pixel (README, Affordances); "reference":
     # an MLP on the bottleneck and the language, as the HULC++ paper, which overfits on an hour of play
-    depth_head: str = setting("pixel", "pixel: the depth is learnt as a function of the object's pixel (the camera "
+    depth_head: str = setting("pixel-language", "pixel: the depth is learnt as a function of the object's pixel (the camera "
                                        "is fixed); pixel-language: of its pixel and the instruction; reference: an "
                                        "MLP on the bottleneck and the language (the HULC++ paper's)",
                               flag="depth-head", choices=DEPTH_HEADS)

@@ -100,8 +100,10 @@ class AffordanceNet(nn.Module):
         self.head = nn.Conv2d(cin, 1, 3, 1, 1)
         if config.depth_head in PIXEL_HEADS:
             words = DEPTH_WORDS if config.depth_head == "pixel-language" else 0
-            # the instruction in a few numbers: a release above a block and a grasp of it lie at nearly one pixel
-            self.depth_words = nn.Linear(config.language_hidden, words) if words else None
+            # the instruction in a few numbers: a release above a block and a grasp of it lie at nearly one pixel.
+            # Read off the sentence embedding, where another wording of a task lies near its training ones
+            # (language check), not off the projection the decoder is conditioned on
+            self.depth_words = nn.Linear(config.language_dim, words) if words else None
             self.depth_at = nn.Sequential(nn.Linear(2 + 4 * config.depth_octaves + words, config.depth_hidden),
                                           nn.ReLU(inplace=True), nn.Linear(config.depth_hidden, 2))
         else:
@@ -139,7 +141,7 @@ class AffordanceNet(nn.Module):
                 where = torch.stack([flat % size, flat // size], dim=1) + 0.5
             code = pixel_code(where.to(lang.dtype) / size, self.config.depth_octaves)
             if self.depth_words is not None:
-                code = torch.cat([code, self.depth_words(lang)], dim=1)
+                code = torch.cat([code, self.depth_words(language)], dim=1)
             mu, log_sigma = self.depth_at(code).unbind(1)
         else:
             h = F.relu(self.depth1(torch.cat([l4.flatten(1), lang], dim=1)))

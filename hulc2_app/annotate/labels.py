@@ -34,6 +34,7 @@ from hulc2_app.sim.contacts import fingers_in_contact
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Frame
 from hulc2_app.sim.rotations import euler_to_mat, yaw_of
+from hulc2_app.tasks.catalog import TASKS
 from hulc2_app.training.run_folder import write_atomically
 
 DEFAULT_HORIZON = DATA.label_horizon
@@ -41,6 +42,7 @@ CONTACT_WAIT = 8  # frames the fingers may take to reach the object after the cl
 # frames before an interaction at which the hand's place is kept: a third of a second at 15 Hz, where play's
 # hand is about to make its last move in (5-6 cm above a block or a button, 2-7 cm beside a handle or a block)
 APPROACH_FRAMES = 5
+RELEASE_CATEGORIES = ("place", "stack")  # catalog categories whose instruction is about the release
 HOLDING_WIDTH = 0.01  # m between the fingers: a closed hand this open holds something (a block: 3.6 cm)
 _GRIPPER_WIDTH = ROBOT_OBS_NAMES.index("gripper_width")
 
@@ -193,18 +195,25 @@ def _touches_while_closing(frames: list[Frame], k: int, env: PlayTableEnv) -> bo
     return False
 
 
+def names_a_release(task: str | None) -> bool:
+    """Whether a catalog task's instruction names where a held block is let go (placing, stacking)."""
+    return task in TASKS and TASKS[task].category in RELEASE_CATEGORIES
+
+
 def window_interaction(interactions: list[Interaction], start: int, end: int,
-                       horizon: int = DEFAULT_HORIZON) -> Interaction | None:
+                       horizon: int = DEFAULT_HORIZON, task: str | None = None) -> Interaction | None:
     """The interaction a window's instruction is about, which alone labels the window's frames: the last one
-    inside the window, or the grasp of a release inside it that was grasped inside it too (a rotation, a pick
-    and place). A window that starts before its task may hold the end of the task before (a block released,
-    a button pressed); labelling its first frames with that would teach the model, and the approach style,
-    the wrong place for the instruction. A window with none inside takes the next one whose frames reach it."""
+    inside the window, or the grasp of a release inside it that was grasped inside it too (a rotation), but
+    the release itself where the window's task names where a held block goes (placing, stacking: a pick and
+    place in one window is about the place). A window that starts before its task may hold the end of the
+    task before (a block released, a button pressed); labelling its first frames with that would teach the
+    model, and the approach style, the wrong place for the instruction. A window with none inside takes the
+    next one whose frames reach it."""
     inside = [i for i in interactions if start < i.frame <= end]
     if not inside:
         return next((i for i in interactions if i.frame > end and max(i.since, i.frame - horizon) <= end), None)
     last = inside[-1]
-    if last.kind == "release":
+    if last.kind == "release" and not names_a_release(task):
         grasp = next((i for i in inside if i.kind == "grasp" and i.frame == last.since), None)
         if grasp is not None:
             return grasp
@@ -223,7 +232,7 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
     if frames is None:
         frames = list(recording.iter_frames(images=False))
     interactions = list(find_interactions(frames, env))
-    own = {w.id: window_interaction(interactions, w.start_frame, w.end_frame, horizon) for w in windows}
+    own = {w.id: window_interaction(interactions, w.start_frame, w.end_frame, horizon, w.task) for w in windows}
     for interaction in interactions:
         first = max(interaction.since, interaction.frame - horizon)
         u, v, depth = static.project(interaction.point)

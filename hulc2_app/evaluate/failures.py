@@ -57,7 +57,7 @@ def expert_interaction(env: PlayTableEnv, task: Task) -> Yardstick | None:
     finally:
         env.set_state(state)
     # from frame 0 on: a block held at the start reads as a grasp at frame 0, which is not this task's
-    interaction = window_interaction(found, 0, len(frames)) if found else None
+    interaction = window_interaction(found, 0, len(frames), task=task.name) if found else None
     if interaction is None:
         return None
     pixel = env.camera_calibrations()["static"].project(interaction.point)[:2]
