@@ -49,7 +49,7 @@ def test_the_decoder_follows_the_width():
     (lambda: TrainConfig(device="tpu"), "device must be one of auto, cpu, cuda"),
     (lambda: AffordanceConfig(image_size=100), "image size must be a multiple of 32 in 32..512, not 100"),
     (lambda: AffordanceConfig(width=2), "width must be a whole number in 4..128"),
-    (lambda: AffordanceConfig(depth_head="sonar"), "depth head must be one of pixel, reference"),
+    (lambda: AffordanceConfig(depth_head="sonar"), "depth head must be one of pixel, pixel-language, reference"),
     (lambda: AffordanceConfig(decoder_channels=(8, 8)), "decoder channels must be 5 positive whole numbers"),
     (lambda: training_config({"sizes": 64}), "no such setting: sizes"),
 ])

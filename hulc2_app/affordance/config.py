@@ -14,8 +14,8 @@ from typing import Any
 from hulc2_app.training.device import DEVICES
 from hulc2_app.training.settings import ConfigError, FormField, check_settings, setting, split_values
 
-DEPTH_HEADS = ("pixel-language", "pixel", "reference")
-PIXEL_HEADS = ("pixel-language", "pixel")  # the heads that read the depth at a pixel (model.pixel_code)
+DEPTH_HEADS = ("pixel", "pixel-language", "reference")
+PIXEL_HEADS = ("pixel", "pixel-language")  # the heads that read the depth at a pixel (model.pixel_code)
 IMAGE_ENCODER = ("train", "frozen")
 DECODER_BLOCKS = 5  # the U-Net's up-blocks: four skips (layer3 .. stem), then full resolution
 
@@ -44,10 +44,11 @@ class AffordanceConfig:
     conditioned_blocks: int = setting(3, "decoder blocks the language multiplies", low=0, high=DECODER_BLOCKS)
     depth_hidden: int = setting(256, "hidden units of the depth head", low=1)
     # "pixel": the depth is learnt as a function of where the object is in the fixed static camera's image
-    # (the label pixel in training, the argmax when predicting); "pixel-language": of that and the instruction, since
-    # a release above a block and a grasp of that block lie at nearly one pixel (README, Affordances); "reference":
-    # an MLP on the bottleneck and the language, as the HULC++ paper, which overfits on an hour of play
-    depth_head: str = setting("pixel-language", "pixel: the depth is learnt as a function of the object's pixel (the camera "
+    # (the label pixel in training, the argmax when predicting); "pixel-language": of that and the instruction (a
+    # release above a block and a grasp of that block lie at nearly one pixel), which put the sliding door's handle
+    # 2-3 cm low for a held-out wording (docs/experiments.md); "reference": an MLP on the bottleneck and the
+    # language, as the HULC++ paper, which overfits on an hour of play
+    depth_head: str = setting("pixel", "pixel: the depth is learnt as a function of the object's pixel (the camera "
                                        "is fixed); pixel-language: of its pixel and the instruction; reference: an "
                                        "MLP on the bottleneck and the language (the HULC++ paper's)",
                               flag="depth-head", choices=DEPTH_HEADS)

@@ -1,6 +1,7 @@
 """AffordanceNet: ResNet-18-style encoder (from scratch), U-Net decoder conditioned on language in its
 first three blocks (LingUNet-style), a per-pixel logit head and a Gaussian depth head (the HULC++ paper, Mees et al.),
-by default one that reads the depth off the object's pixel and the instruction rather than off the bottleneck.
+by default one that reads the depth off the object's pixel (optionally with the instruction) rather than off the
+bottleneck.
 
 No torchvision: the small conv nets are written here.
 """
