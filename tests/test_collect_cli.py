@@ -96,7 +96,7 @@ def test_a_worker_that_dies_ends_collect_naming_it_and_the_others_files_are_kept
 
 
 def test_ctrl_c_stops_collect_with_one_line_and_recoverable_files(tmp_path):
-    with _collecting(tmp_path, minutes=3.0) as proc:  # long enough that Ctrl+C lands mid-run on a loaded machine
+    with _collecting(tmp_path, minutes=20.0) as proc:  # collect runs ~100 frames/s: Ctrl+C must land mid-run
         workers = _workers(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl+C: the parent and its workers
         _, stderr = proc.communicate(timeout=60)
