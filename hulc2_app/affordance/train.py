@@ -183,10 +183,10 @@ def start_model(config: TrainConfig, init: str | Path | None = None) -> Affordan
     seed_everything(config.seed)
     model = AffordanceNet(config.model)
     fresh = load_initial_weights(model, init) if init is not None else None
-    if config.image_encoder == "frozen" and (fresh is None or any(k.startswith("encoder.") for k in fresh)):
-        raise ConfigError("a frozen image encoder needs --init: a run of the same image size and width to take it "
-                          "from", "image_encoder")
     if config.image_encoder == "frozen":
+        if fresh is None or any(k.startswith("encoder.") for k in fresh):
+            raise ConfigError("a frozen image encoder needs --init: a run of the same image size and width to take "
+                              "it from", "image_encoder")
         model.encoder.requires_grad_(False)
     return model
 
