@@ -11,6 +11,7 @@ from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.cli import main
 from hulc2_app.cli.human import render
 from hulc2_app.evaluate.affordance_chains import FAMILIES, measure_chains
+from hulc2_app.evaluate.failures import AFFORDANCE_MISS
 from hulc2_app.evaluate.paraphrases import EvaluationError
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
@@ -46,10 +47,18 @@ def test_every_attempted_subtask_is_measured_with_both_wordings(measured):
         if s.measured:
             for value in (s.held_out_m, s.held_out_px, s.training_m, s.training_px, s.hand_m):
                 assert math.isfinite(value) and value >= 0
+            if s.kind == "release":  # judged by where letting go lands, not by the distance
+                assert isinstance(s.held_out_hit, bool) and isinstance(s.training_hit, bool)
+            else:
+                assert s.held_out_hit == (s.held_out_m <= AFFORDANCE_MISS)
+                assert s.training_hit == (s.training_m <= AFFORDANCE_MISS)
+    assert any(s.kind == "release" for s in attempted)  # the stacking
     for row in [result["overall"], *result["per_family"].values(), *result["per_task"].values()]:
-        assert {"held_out_m", "held_out_4cm_share", "training_m", "training_4cm_share", "hand_m"} <= set(row)
+        assert {"held_out_m", "held_out_4cm_share", "held_out_hit_share", "training_m", "training_4cm_share",
+                "training_hit_share", "hand_m"} <= set(row)
         if row["measured"]:
-            assert 0 <= row["held_out_4cm_share"] <= 1 and 0 <= row["training_4cm_share"] <= 1
+            for share in ("held_out_4cm_share", "training_4cm_share", "held_out_hit_share", "training_hit_share"):
+                assert 0 <= row[share] <= 1
             assert row["held_out_m"] >= 0 and row["training_m"] >= 0
     assert json.loads(json.dumps(result))["results"][0]["task"] == chains[0].tasks[0]
 
@@ -63,7 +72,7 @@ def test_the_demo_model_finds_the_blocks_to_lift_from_chain_states(measured):
 
 def test_the_per_family_table_reads_for_people(measured):
     text = render(measured.to_dict(), "evaluate affordance")
-    assert "held-out 4cm" in text and "training 4cm" in text
+    assert "held-out 4cm" in text and "training 4cm" in text and "held-out hit" in text
     family_rows = [line.split()[0] for line in text.splitlines() if line.startswith("  ")]
     assert "lifts" in family_rows and "all" in family_rows and "rotate_red_block_right" in family_rows
 

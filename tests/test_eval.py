@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hulc2_app.evaluate.benchmark import BenchmarkSpec, run_benchmark
-from hulc2_app.evaluate.failures import AFFORDANCE_MISS, diagnose, expert_interaction
+from hulc2_app.evaluate.failures import AFFORDANCE_MISS, diagnose, expert_interaction, release_lands
 from hulc2_app.evaluate.paraphrases import EvaluationError
 from hulc2_app.evaluate.report import markdown, write_report
 from hulc2_app.record.reader import Recording
@@ -91,6 +91,28 @@ def test_failures_are_told_apart_affordance_first_then_the_approach_then_the_bud
         "budget", "it ran out of its 180 steps before the oracle saw the task done")
     assert diagnose("error", "NaN action", 180, {}, None) == ("error", "the agent failed: NaN action")
     assert diagnose("gave_up", "done", 180, {"prediction": far}, stick)[0] == "affordance"
+
+
+@pytest.mark.parametrize("name", ["stack_block", "place_in_slider"])
+def test_a_release_is_judged_by_where_letting_go_lands(physics_env, name):
+    # placing and stacking: play lets go anywhere on the surface (or on any block), so a release is a hit when
+    # the block let go at the predicted point does the task, whatever its distance to the expert's own release
+    task = get_task(name)
+    physics_env.reset(scene=sample_start(task, np.random.default_rng(1)))
+    before = physics_env.get_state()
+    stick = expert_interaction(physics_env, task)
+    assert stick.kind == "release"
+    assert release_lands(physics_env, task, stick, stick.point) is True
+    assert release_lands(physics_env, task, stick, stick.point + [0, 0, 0.06]) is True  # dropped from higher up
+    off = stick.point + [0.2, 0, 0]  # on the table in front
+    assert release_lands(physics_env, task, stick, off) is False
+    assert np.array_equal(physics_env.get_state(), before), "the trial releases left the scene as it was"
+    prediction = {"world": off.tolist(), "pixel": stick.pixel.tolist()}
+    cause, why = diagnose("budget", None, 180, {"prediction": prediction, "approach_left_m": 0.0}, stick, lands=False)
+    assert cause == "affordance"
+    assert why == "letting go at the predicted point would not do the task (20 cm from the expert's release)"
+    # a point far from the expert's release that lands is no affordance miss: the policy had what it needed
+    assert diagnose("budget", None, 180, {"prediction": prediction, "approach_left_m": 0.0}, stick, lands=True)[0] == "budget"
 
 
 def test_the_report_puts_agents_side_by_side(tmp_path):

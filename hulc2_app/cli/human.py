@@ -254,9 +254,10 @@ def _evaluate_affordance(result: dict) -> list[str]:
         return lines(result)
     figures = {k: v for k, v in result.items() if k not in ("overall", "per_family", "per_task", "results")}
     columns = {"attempted": "attempted", "measured": "n", "hand_m": "hand", "held_out_m": "held-out",
-               "held_out_4cm_share": "held-out 4cm", "training_m": "training", "training_4cm_share": "training 4cm"}
+               "held_out_4cm_share": "held-out 4cm", "held_out_hit_share": "held-out hit", "training_m": "training",
+               "training_4cm_share": "training 4cm", "training_hit_share": "training hit"}
     units = {"hand": _metres, "held-out": _metres, "training": _metres, "held-out 4cm": percent,
-             "training 4cm": percent}
+             "training 4cm": percent, "held-out hit": percent, "training hit": percent}
 
     def rows(groups: Mapping, name: str) -> list[dict]:
         return [{name: group, **{columns[k]: v for k, v in row.items() if k in columns}} for group, row in groups.items()]
@@ -264,7 +265,8 @@ def _evaluate_affordance(result: dict) -> list[str]:
     miss = _metres(result["miss_m"])
     return [*lines(figures), "",
             f"per family: n measured of those attempted; median hand-to-object distance; median distance of the "
-            f"prediction to the expert's point and the share within {miss}, held-out wording beside training wording",
+            f"prediction to the expert's point, the share within {miss} and of hits (within {miss}; a release: letting "
+            f"go there does the task), held-out wording beside training wording",
             *table(rows({**result["per_family"], "all": result["overall"]}, "family"), 1, units), "",
             "per task:", *table(rows(result["per_task"], "task"), 1, units), "",
             "--json lists every subtask"]

@@ -7,7 +7,9 @@ is run by the scripted expert (tasks/chains.py, stopping at its first failure) a
 state, the model predicts from the static image twice: with the held-out wording (or a paraphrase file's)
 and with the task's first training wording, so a language miss (only the held-out wording misses) is told
 apart from a vision miss (both miss). The truth is the expert's own interaction point from that state
-(evaluate/failures.py); the hand's distance to it says how far the model had to look.
+(evaluate/failures.py); the hand's distance to it says how far the model had to look. A hit is a point within
+4 cm of it, or for a release (placing, stacking) one where letting go does the task (failures.release_lands):
+play lets go anywhere on the named surface, so 4 cm of the expert's one choice is stricter than the task.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 from hulc2_app.affordance.predict import AffordancePredictor
 from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.evaluate.benchmark import MAX_CHAINS
-from hulc2_app.evaluate.failures import AFFORDANCE_MISS, expert_interaction
+from hulc2_app.evaluate.failures import AFFORDANCE_MISS, affordance_hit, expert_interaction
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task
@@ -53,6 +55,8 @@ class SubtaskMeasure:
     held_out_px: float | None  # the same in the 200x200 static image
     training_m: float | None
     training_px: float | None
+    held_out_hit: bool | None  # the prediction serves the task (failures.affordance_hit; None: not measured)
+    training_hit: bool | None
     hand_m: float | None  # the TCP's distance to the expert's interaction point at the start state
     expert_success: bool  # whether the expert then did the subtask (the chain goes on only if it did)
 
@@ -107,8 +111,9 @@ def _grouped(subtasks: Sequence[SubtaskMeasure], key: str, order: tuple[str, ...
 
 
 def summarize(subtasks: Sequence[SubtaskMeasure]) -> dict:
-    """Attempted and measured subtasks; median hand distance; per wording the median error and the share of
-    predictions within AFFORDANCE_MISS of the expert's point (None where nothing was measured)."""
+    """Attempted and measured subtasks; median hand distance; per wording the median error, the share of
+    predictions within AFFORDANCE_MISS of the expert's point and the share of hits (a release judged by where it
+    lands; None where nothing was measured)."""
     measured = [s for s in subtasks if s.measured]
 
     def median(values: list[float]) -> float | None:
@@ -117,11 +122,17 @@ def summarize(subtasks: Sequence[SubtaskMeasure]) -> dict:
     def within(values: list[float]) -> float | None:
         return float(np.mean(np.asarray(values) <= AFFORDANCE_MISS)) if values else None
 
+    def share(hits: list[bool | None]) -> float | None:
+        known = [h for h in hits if h is not None]
+        return float(np.mean(known)) if known else None
+
     held_out = [s.held_out_m for s in measured]
     training = [s.training_m for s in measured]
     return {"attempted": len(subtasks), "measured": len(measured), "hand_m": median([s.hand_m for s in measured]),
             "held_out_m": median(held_out), "held_out_4cm_share": within(held_out),
-            "training_m": median(training), "training_4cm_share": within(training)}
+            "held_out_hit_share": share([s.held_out_hit for s in measured]),
+            "training_m": median(training), "training_4cm_share": within(training),
+            "training_hit_share": share([s.training_hit for s in measured])}
 
 
 def _at_start(predictor: AffordancePredictor, env: PlayTableEnv, calibration, task: Task, instruction: str) -> dict:
@@ -129,17 +140,20 @@ def _at_start(predictor: AffordancePredictor, env: PlayTableEnv, calibration, ta
     and the hand's; None throughout where the expert makes no interaction from here (the state is kept)."""
     yardstick = expert_interaction(env, task)
     if yardstick is None:
-        return dict.fromkeys(("kind", "held_out_m", "held_out_px", "training_m", "training_px", "hand_m"))
+        return dict.fromkeys(("kind", "held_out_m", "held_out_px", "held_out_hit", "training_m", "training_px",
+                              "training_hit", "hand_m"))
     rgb = env.observe()["rgb_static"]
 
-    def miss(text: str) -> tuple[float, float]:
+    def miss(text: str) -> tuple[float, float, bool | None]:
         prediction = predictor.predict(rgb, text, calibration)
         return (float(np.linalg.norm(prediction.world - yardstick.point)),
-                float(np.linalg.norm(prediction.pixel - yardstick.pixel)))
+                float(np.linalg.norm(prediction.pixel - yardstick.pixel)),
+                affordance_hit(env, task, yardstick, prediction.world))
 
-    (held_m, held_px), (training_m, training_px) = miss(instruction), miss(task.train[0])
-    return {"kind": yardstick.kind, "held_out_m": held_m, "held_out_px": held_px, "training_m": training_m,
-            "training_px": training_px, "hand_m": float(np.linalg.norm(env.tcp_pose()[0] - yardstick.point))}
+    (held_m, held_px, held_hit), (training_m, training_px, training_hit) = miss(instruction), miss(task.train[0])
+    return {"kind": yardstick.kind, "held_out_m": held_m, "held_out_px": held_px, "held_out_hit": held_hit,
+            "training_m": training_m, "training_px": training_px, "training_hit": training_hit,
+            "hand_m": float(np.linalg.norm(env.tcp_pose()[0] - yardstick.point))}
 
 
 def check_chain_count(chains: object) -> None:

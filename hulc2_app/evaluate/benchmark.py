@@ -26,7 +26,7 @@ from hulc2_app.agent.protocol import AgentFactory
 from hulc2_app.agent.recording import AgentRecording
 from hulc2_app.agent.rollout import RolloutResult, rollout
 from hulc2_app.config import SimConfig
-from hulc2_app.evaluate.failures import affordance_miss, diagnose, expert_interaction
+from hulc2_app.evaluate.failures import affordance_miss, diagnose, expert_interaction, release_lands
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.policy.config import MAX_STEPS
 from hulc2_app.record.recorder import new_recording_name
@@ -93,7 +93,12 @@ class _Runner:
                                  on_start=(lambda obs: recording.begin(agent, instruction, task, obs)) if recording else None)
                 if recording is not None:
                     recording.end(result)
-                records.append(_record(result, agent.info(), yardstick, self.spec.max_steps))
+                info = agent.info()
+                prediction = info.get("prediction")
+                # a failed release is judged by where it would land (evaluate/failures.py), from its start state
+                lands = (release_lands(self.env, task, yardstick, np.asarray(prediction["world"]))
+                         if not result.success and prediction and yardstick and yardstick.kind == "release" else None)
+                records.append(_record(result, info, yardstick, self.spec.max_steps, lands))
                 return result
 
             completed = run_chain(self.env, chain, attempt=attempt).completed
@@ -110,14 +115,15 @@ class _Runner:
         self.env.close()
 
 
-def _record(result: RolloutResult, info: dict, yardstick, max_steps: int) -> dict:
+def _record(result: RolloutResult, info: dict, yardstick, max_steps: int, lands: bool | None) -> dict:
     miss = affordance_miss(info.get("prediction"), yardstick)
     record = {"task": result.task, "instruction": result.instruction, "success": result.success,
               "steps": result.steps, "approach_steps": result.approach_steps, "reason": result.reason,
               "prediction": info.get("prediction"),
-              "affordance_miss": None if miss is None else {"px": miss[0], "m": miss[1], "kind": yardstick.kind}}
+              "affordance_miss": None if miss is None else {"px": miss[0], "m": miss[1], "kind": yardstick.kind,
+                                                            "release_lands": lands}}
     if not result.success:
-        record["cause"], record["why"] = diagnose(result.reason, result.error, max_steps, info, yardstick)
+        record["cause"], record["why"] = diagnose(result.reason, result.error, max_steps, info, yardstick, lands)
     return record
 
 

@@ -4,11 +4,15 @@ the model-based controller could not reach its target, or the learned policy ran
 The yardstick for the affordance is what a label would have said for this start state: the scripted
 skill is run from it (physics only, the state restored afterwards) and the interaction it is about is
 found exactly as the labels find one in play (annotate/labels.py: a grasp, a press or a release, the
-window's own). The model's predicted point is compared with that interaction's point.
+window's own). The model's predicted point is compared with that interaction's point. A release (placing,
+stacking) is judged by what it does instead: play lets go anywhere on the shelf or on any other block, so a
+point centimetres from the expert's own release can be as good as it; the held block is carried to the
+predicted point by the scripted controller and let go there, and the oracle says whether the task is done.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,12 +24,15 @@ from hulc2_app.sim.observation import Frame
 from hulc2_app.tasks import skills
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.handover import REACHED
+from hulc2_app.tasks.oracle import task_done
+from hulc2_app.tasks.symbolic import snapshot
 from hulc2_app.tasks.waypoints import follow
 
 # m: a predicted point this far from the expert's interaction point is a miss (the labels the model learnt
 # from lie within about a centimetre of it; the policy finishes from a few centimetres off, not more)
 AFFORDANCE_MISS = 0.04
 MAX_EXPERT_STEPS = 600  # the longest skill (a held block set down first, then across the table) takes ~300
+SETTLE_STEPS = 30  # after a release and the rise: a dropped block comes to rest (2 s at 15 Hz)
 CAUSES = ("affordance", "unreachable", "budget", "gave_up", "error", "stopped")
 
 
@@ -36,6 +43,8 @@ class Yardstick:
     point: np.ndarray  # (3,) the TCP at the interaction
     pixel: np.ndarray  # (u, v) of it in the 200x200 static image
     kind: str  # grasp, press or release
+    yaw: float  # the hand's heading at the interaction
+    state: np.ndarray  # the start state it was found from (env.get_state())
 
 
 def expert_interaction(env: PlayTableEnv, task: Task) -> Yardstick | None:
@@ -61,7 +70,32 @@ def expert_interaction(env: PlayTableEnv, task: Task) -> Yardstick | None:
     if interaction is None:
         return None
     pixel = env.camera_calibrations()["static"].project(interaction.point)[:2]
-    return Yardstick(interaction.point, pixel, interaction.kind)
+    return Yardstick(interaction.point, pixel, interaction.kind, float(interaction.yaw), state)
+
+
+def release_lands(env: PlayTableEnv, task: Task, yardstick: Yardstick, point: np.ndarray) -> bool | None:
+    """Whether letting the held block go at `point` from the yardstick's start state does the task: the block
+    is carried there at the expert's heading (skills.release_at), let go, and the oracle asked every step as
+    in a rollout. None where no block is held. Physics only; the env is put back as it was."""
+    now = env.get_state()
+    try:
+        env.set_state(yardstick.state)
+        with env.without_images():
+            start = snapshot(env)
+            hold = np.zeros(7)
+            hold[6] = skills.OPEN
+            release = follow(env, skills.release_at(env, np.asarray(point, dtype=float), yardstick.yaw))
+            for step, action in enumerate(itertools.chain(release, itertools.repeat(hold, SETTLE_STEPS))):
+                if step >= MAX_EXPERT_STEPS:
+                    return False
+                env.step(action)
+                if task_done(task, start, snapshot(env)):
+                    return True
+            return False
+    except skills.SkillError:
+        return None
+    finally:
+        env.set_state(now)
 
 
 def affordance_miss(prediction: dict | None, yardstick: Yardstick | None) -> tuple[float, float] | None:
@@ -72,12 +106,25 @@ def affordance_miss(prediction: dict | None, yardstick: Yardstick | None) -> tup
             float(np.linalg.norm(np.asarray(prediction["world"]) - yardstick.point)))
 
 
-def diagnose(reason: str | None, error: str | None, max_steps: int, info: dict, yardstick: Yardstick | None) -> tuple[str, str]:
+def affordance_hit(env: PlayTableEnv, task: Task, yardstick: Yardstick, point: np.ndarray) -> bool | None:
+    """Whether a predicted point serves the task from the yardstick's state: a release lands there
+    (release_lands), any other interaction lies within AFFORDANCE_MISS of the expert's point."""
+    if yardstick.kind == "release":
+        return release_lands(env, task, yardstick, point)
+    return bool(np.linalg.norm(np.asarray(point) - yardstick.point) <= AFFORDANCE_MISS)
+
+
+def diagnose(reason: str | None, error: str | None, max_steps: int, info: dict, yardstick: Yardstick | None,
+             lands: bool | None = None) -> tuple[str, str]:
     """(cause, a sentence) for a failed subtask: the agent's report (info(): its prediction and how far its
-    approach ended from the target) against the expert's interaction. An affordance miss comes first (everything after
-    it starts from the wrong place), then an unreachable target, then the rollout's own reason."""
+    approach ended from the target) against the expert's interaction; `lands`: whether a release at the
+    prediction does the task (release_lands; None: judge by the distance). An affordance miss comes first
+    (everything after it starts from the wrong place), then an unreachable target, then the rollout's reason."""
     miss = affordance_miss(info.get("prediction"), yardstick)
-    if miss is not None and miss[1] > AFFORDANCE_MISS:
+    if miss is not None and lands is False:
+        return "affordance", (f"letting go at the predicted point would not do the task ({100 * miss[1]:.0f} cm "
+                              f"from the expert's release)")
+    if miss is not None and lands is None and miss[1] > AFFORDANCE_MISS:
         return "affordance", (f"the affordance missed by {miss[0]:.0f} px ({100 * miss[1]:.0f} cm from the expert's "
                               f"{yardstick.kind} point)")
     left = info.get("approach_left_m")

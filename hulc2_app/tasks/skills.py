@@ -21,6 +21,7 @@ from hulc2_app.tasks.symbolic import snapshot, stack_base, stack_top, symbolic
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, YAW_PREFERRED, Waypoint, unwrap_yaw
 
 SAFE_Z = 0.22  # transit height: a held block clears the door knob and the cabinet
+RELEASE_CLEARANCE = 0.012  # m between a lowered block and its support when the gripper opens
 HOVER = 0.05  # m above the release height where placing hands over (the HULC++ approach offset's height)
 OPEN, CLOSED = 1.0, -1.0
 
@@ -143,10 +144,10 @@ def put_down(env: PlayTableEnv, block: str, target_xy: np.ndarray, support_z: fl
     half_z = layout.BLOCK_HALF[block][2]
     yield Waypoint([target_xy[0], target_xy[1], SAFE_Z], yaw, CLOSED, tolerance=0.02)
     if handover:
-        hover = support_z + half_z + 0.012 + HOVER
+        hover = support_z + half_z + RELEASE_CLEARANCE + HOVER
         yield Waypoint([target_xy[0], target_xy[1], hover], yaw, CLOSED, tolerance=0.01, speed=0.35, handover=True)
-    yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.012], yaw, CLOSED, tolerance=0.008, speed=0.35)
-    yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.012], yaw, OPEN, wait=5)
+    yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + RELEASE_CLEARANCE], yaw, CLOSED, tolerance=0.008, speed=0.35)
+    yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + RELEASE_CLEARANCE], yaw, OPEN, wait=5)
     yield Waypoint([target_xy[0], target_xy[1], support_z + half_z + 0.10], yaw, OPEN, tolerance=0.02)
 
 
@@ -154,6 +155,15 @@ def set_down(env: PlayTableEnv, block: str, rng: np.random.Generator | None = No
     """Put the held block down on a free spot of the table (play when stuck, a skill that needs a free hand)."""
     spot = free_spot(env, "table", block, rng)
     yield from put_down(env, block, spot[:2], spot[2], unwrap_yaw(0.0))
+
+
+def release_at(env: PlayTableEnv, point: np.ndarray, yaw: float) -> Iterator[Waypoint]:
+    """Carry the held block to a given release point (an affordance model's) and let go there: the place
+    skill's motion with the point instead of a free spot, lowered until the point or contact."""
+    block = held_block(env)
+    yield from rise(env)
+    support_z = float(point[2]) - layout.BLOCK_HALF[block][2] - RELEASE_CLEARANCE
+    yield from put_down(env, block, np.asarray(point[:2], dtype=float), support_z, _clamp_yaw(yaw))
 
 
 @skill("place", holding=True)
