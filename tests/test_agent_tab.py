@@ -110,7 +110,8 @@ def test_hulc2_approaches_then_hands_over_to_the_policy_and_records_the_run(app)
 
     saved = Path(wait_for(lambda: agent.status()["recording"]["saved"], what="the saved recording"))
     with Recording(saved) as rec:
-        assert rec.metadata["source"] == "agent" and len(rec) == status["steps"] + status["approach_steps"]
+        # every step's frame, and the state the run ended in
+        assert rec.metadata["source"] == "agent" and len(rec) == status["steps"] + status["approach_steps"] + 1
         events = rec.events()
         rec_id = rec.recording_id
     kinds = [e["kind"] for e in events]

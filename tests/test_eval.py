@@ -18,7 +18,9 @@ from hulc2_app.sim import layout
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
 from hulc2_app.tasks.expert import run_task
+from hulc2_app.tasks.oracle import detect
 from hulc2_app.tasks.start_states import sample_start
+from hulc2_app.tasks.symbolic import snapshot
 
 MODELS = Path(__file__).parents[1] / "models"
 DEMO = {"affordance": str(MODELS / "demo-affordance"), "policy": str(MODELS / "demo-policy")}
@@ -56,12 +58,28 @@ def test_hulc2_runs_a_chain_end_to_end_recorded_and_says_why_it_failed(tmp_path)
     assert run["affordance_miss"]["px"] >= 0 and run["affordance_miss"]["kind"] in ("grasp", "press", "release")
     assert run["instruction"] == get_task(chain["tasks"][0]).eval[0]  # the held-out wording
     with Recording(chain["recording"]) as recording:
-        assert len(recording) == run["approach_steps"] + run["steps"]
+        assert len(recording) == run["approach_steps"] + run["steps"] + 1  # and the state it ended in
         events = recording.events()
     kinds = [e["kind"] for e in events]
     assert kinds[:3] == ["instruction", "affordance", "phase"] and kinds[-1] == "task"
     assert [e["phase"] for e in events if e["kind"] == "phase"] == ["approach", "policy"]
     assert events[-1]["success"] is False and events[-1]["task"] == chain["tasks"][0]
+
+
+def test_a_recorded_chain_is_judged_from_its_frames_as_it_was_live(tmp_path, physics_env):
+    # the oracle reading a recorded run (annotating it) must see each success the live verdict saw: a subtask's
+    # span ends at the state its last action led to, the last one written when the file closes
+    summary = run_benchmark(BenchmarkSpec("expert", seed=3, record=str(tmp_path / "runs")), chains=1)
+    (chain,) = summary["results"]
+    with Recording(chain["recording"]) as recording:
+        spans = [e for e in recording.events() if e["kind"] == "task"]
+        assert [e["task"] for e in spans] == chain["tasks"] and all(e["success"] for e in spans)
+        assert spans[-1]["end_frame"] == len(recording) - 1
+        for span in spans:
+            physics_env.set_state(recording.frame(span["start_frame"], images=False)["state"])
+            before = snapshot(physics_env)
+            physics_env.set_state(recording.frame(span["end_frame"], images=False)["state"])
+            assert span["task"] in detect(before, snapshot(physics_env)), span
 
 
 def test_a_paraphrase_file_is_used_as_given(physics_env):

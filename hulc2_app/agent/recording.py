@@ -4,7 +4,9 @@ what the agent thought as events, so a run opens in the Recordings tab and in Fo
 Events, at the frame they happened: "instruction" (a subtask begins: its text and the task it is judged
 by), "affordance" (the agent's prediction: pixel, depth, sigma, world point and target), "phase" (the
 agent's phase changed: approach, policy, ...) and "task" (the subtask ended: start and end frame,
-success, and why it failed), the same kind scripted play writes, so the timeline marks it.
+success, and why it failed), the same kind scripted play writes, so the timeline marks it. A subtask's span
+ends at the frame of the state its last action led to (the next subtask's first frame, or the file's last), so
+the oracle reading the recording judges it as the live verdict did.
 """
 
 from __future__ import annotations
@@ -57,14 +59,17 @@ class AgentRecording:
         self._session.step(action, obs, info)
 
     def end(self, result: RolloutResult) -> None:
-        """The subtask is over: a task event over its frames, with the verdict and its reason."""
+        """The subtask is over: a task event over its frames up to the state it ended in (written next: the next
+        subtask's first frame, or by close()), with the verdict and its reason."""
         self._session.recorder.event("task", task=result.task, start_frame=self._start,
-                                     end_frame=max(self.frames - 1, self._start), success=result.success,
+                                     end_frame=self.frames, success=result.success,
                                      reason=result.reason, steps=result.steps, approach_steps=result.approach_steps)
         self._agent = None
 
     def close(self) -> Path:
-        """Finalise the file (renamed into place, as every recording); its path."""
+        """Write the state the last subtask ended in and finalise the file (renamed into place, as every
+        recording); its path."""
+        self._session.finish()
         return self._session.close()
 
     def _note_agent(self) -> None:
