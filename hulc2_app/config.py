@@ -1,4 +1,5 @@
-"""Typed configuration: every default of the simulation, controller, tasks and oracle lives here."""
+"""Typed configuration of the simulation, controller, oracle, play and the data commands (the models' and the
+agent's settings live in their own packages: affordance/config.py, policy/config.py, agent/hulc2.py)."""
 
 from __future__ import annotations
 

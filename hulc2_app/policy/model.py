@@ -267,11 +267,6 @@ class PolicyModel(nn.Module):
         """The latent goal (1, goal_dim) of an instruction's sentence embedding."""
         return self.language_goal(self._row(embedding))
 
-    @torch.no_grad()
-    def encode_goal_frame(self, inputs: np.ndarray) -> torch.Tensor:
-        """The latent goal (1, goal_dim) of a goal frame's inputs."""
-        return self.image_goal(self.frames(self._row(inputs)))
-
     def _row(self, values: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(values, np.float32)).reshape(1, -1).to(self.frames.mean.device)
 
