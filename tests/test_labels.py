@@ -75,6 +75,10 @@ def test_a_release_labels_placing_and_a_window_is_labelled_only_by_its_own_inter
         store = AnnotationStore(tmp_path / "place.sqlite3")
         store.register_recording(rec.recording_id, path, len(rec), rec.control_hz)
         store.add(rec.recording_id, p0, p1, place.train[0], task=place.name, source="auto")
-        labels = extract_recording(rec, store, physics_env, horizon=30, frames=frames)
+        labels = extract_recording(rec, store, physics_env, horizon=10, frames=frames)
     assert len(labels) > 0 and set(labels.task) == {place.name} and set(labels.interaction_frame) == {release.frame}
     assert set(labels.grip) == {-1.0} and np.allclose(labels.world, release.point)
+    # a release labels the whole carry inside its window, not only the horizon's last frames: a placing subtask
+    # starts where the block was lifted, far from where it goes
+    carry = list(range(max(p0, release.since), release.frame))
+    assert len(carry) > 10 and sorted(labels.frame) == carry

@@ -17,7 +17,6 @@ closed for a press or while carrying a block), its heading there and where it wa
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +61,12 @@ class Interaction:
     def grip(self) -> float:
         """The gripper command held on the way here: open before a grasp, closed to press or to carry."""
         return 1.0 if self.kind == "grasp" else -1.0
+
+    def first_labelled(self, horizon: int) -> int:
+        """The first frame it labels: `horizon` frames back, or for a release the whole carry since its grasp.
+        A placing or stacking subtask starts where the block was lifted, the hand far from where it goes;
+        the last seconds of a carry alone would show the block only beside its place."""
+        return self.since if self.kind == "release" else max(self.since, self.frame - horizon)
 
 
 @dataclass
@@ -211,7 +216,7 @@ def window_interaction(interactions: list[Interaction], start: int, end: int,
     next one whose frames reach it."""
     inside = [i for i in interactions if start < i.frame <= end]
     if not inside:
-        return next((i for i in interactions if i.frame > end and max(i.since, i.frame - horizon) <= end), None)
+        return next((i for i in interactions if i.frame > end and i.first_labelled(horizon) <= end), None)
     last = inside[-1]
     if last.kind == "release" and not names_a_release(task):
         grasp = next((i for i in inside if i.kind == "grasp" and i.frame == last.since), None)
@@ -234,7 +239,7 @@ def extract_recording(recording: Recording, store: AnnotationStore, env: PlayTab
     interactions = list(find_interactions(frames, env))
     own = {w.id: window_interaction(interactions, w.start_frame, w.end_frame, horizon, w.task) for w in windows}
     for interaction in interactions:
-        first = max(interaction.since, interaction.frame - horizon)
+        first = interaction.first_labelled(horizon)
         u, v, depth = static.project(interaction.point)
         for f in range(first, interaction.frame):
             covering = [w for w in windows if w.start_frame <= f <= w.end_frame and own[w.id] is interaction]
@@ -294,7 +299,3 @@ def extract_labels(directory: str | Path, store: AnnotationStore, horizon: int =
     out = Path(out or FOLDERS.labels_path(directory))
     labels.save(out)
     return {"saved": str(out), **labels.stats()}
-
-
-def stats_json(labels: LabelSet) -> str:
-    return json.dumps(labels.stats(), indent=2)
