@@ -11,15 +11,15 @@ import pytest
 from conftest import wait_for
 from test_planner_llm import _chat, server  # noqa: F401 - server: the loopback language model
 
-from hulc2_app.agent.closed_loop import LoopConfig, PlanExecution, observe, seeded_scene
-from hulc2_app.agent.plan_parser import parse_plan
-from hulc2_app.agent.rollout import RolloutResult
-from hulc2_app.agent.skills_api import STOP, PlanError
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.language import MAX_INSTRUCTION
+from hulc2_app.planning.api import STOP, PlanError
+from hulc2_app.planning.closed_loop import LoopConfig, PlanExecution, observe, seeded_scene
+from hulc2_app.planning.parser import parse_plan
 from hulc2_app.record.reader import Recording
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import sample_chains
+from hulc2_app.tasks.episode import RolloutResult
 from hulc2_app.tasks.start_states import sample_start
 from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 from hulc2_app.ui.agent import AgentController

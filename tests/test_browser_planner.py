@@ -10,7 +10,7 @@ import pytest
 from conftest import free_port, wait_for
 from test_browser import _shot
 
-from hulc2_app.agent.closed_loop import observe, seeded_scene
+from hulc2_app.planning.closed_loop import observe, seeded_scene
 from hulc2_app.ui.app import App, ServeConfig
 
 

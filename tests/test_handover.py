@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.rollout import rollout
 from hulc2_app.tasks import skills
 from hulc2_app.tasks.catalog import CATALOG, get_task
+from hulc2_app.tasks.episode import rollout
+from hulc2_app.tasks.expert import ExpertAgent
 from hulc2_app.tasks.handover import REACHED, HandoverError, approach_to_handover
 from hulc2_app.tasks.oracle import task_done
 from hulc2_app.tasks.start_states import sample_start

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from hulc2_app.agent.hulc2 import AgentKindError, Hulc2Agent, Hulc2Config, agent_factory, approach_waypoints, make_agent
-from hulc2_app.agent.protocol import AgentGaveUp
-from hulc2_app.agent.rollout import rollout
 from hulc2_app.sim.rotations import wrap_angle, yaw_of
 from hulc2_app.tasks.catalog import get_task
+from hulc2_app.tasks.episode import AgentGaveUp, rollout
 from hulc2_app.tasks.skills import SAFE_Z
 from hulc2_app.tasks.start_states import sample_start
 from hulc2_app.tasks.symbolic import snapshot

@@ -16,13 +16,13 @@ import pytest
 import viser
 from conftest import free_port, wait_for
 
-from hulc2_app.agent import llm_planner
-from hulc2_app.agent.closed_loop import seeded_scene
-from hulc2_app.agent.llm_planner import LLMConfig, LLMError, LLMPlanner
-from hulc2_app.agent.plan_parser import PlanParseError, parse_plan
-from hulc2_app.agent.planner import Plan
 from hulc2_app.agent.protocol import KINDS
-from hulc2_app.agent.skills_api import STOP, SkillCall
+from hulc2_app.planning import llm as llm_planner
+from hulc2_app.planning.api import STOP, SkillCall
+from hulc2_app.planning.closed_loop import seeded_scene
+from hulc2_app.planning.llm import LLMConfig, LLMError, LLMPlanner
+from hulc2_app.planning.parser import PlanParseError, parse_plan
+from hulc2_app.planning.plan import Plan
 from hulc2_app.tasks.symbolic import symbolic_from_layout
 from hulc2_app.ui.plan_run import plan_text
 

@@ -10,11 +10,11 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 
-from hulc2_app.agent.closed_loop import seeded_scene
-from hulc2_app.agent.llm_planner import LLMConfig, LLMError, LLMPlanner
-from hulc2_app.agent.plan_parser import PlanParseError
-from hulc2_app.agent.plan_prompt import state_line
-from hulc2_app.agent.skills_api import STOP
+from hulc2_app.planning.api import STOP
+from hulc2_app.planning.closed_loop import seeded_scene
+from hulc2_app.planning.llm import LLMConfig, LLMError, LLMPlanner
+from hulc2_app.planning.parser import PlanParseError
+from hulc2_app.planning.prompt import state_line
 from hulc2_app.tasks.symbolic import symbolic_from_layout
 
 KEY = "sk-test-secret-0123456789"

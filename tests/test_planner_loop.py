@@ -7,12 +7,12 @@ import json
 
 import pytest
 
-from hulc2_app.agent.closed_loop import LoopConfig, observe, run_plan, seeded_scene
-from hulc2_app.agent.planner import make_planner
-from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.cli import main
 from hulc2_app.evaluate.abstract import unmet_facts
+from hulc2_app.planning.closed_loop import LoopConfig, observe, run_plan, seeded_scene
+from hulc2_app.planning.factory import make_planner
 from hulc2_app.tasks.chains import default_attempt
+from hulc2_app.tasks.episode import RolloutResult
 
 TIDY = {"drawer_open": False, "location": {b: ["drawer", "slider", "container", "drawer_top"]
                                            for b in ("red", "blue", "pink")}}
@@ -97,7 +97,7 @@ def test_eval_abstract_command(capsys, tmp_path):
 
 def test_plan_execution_is_driven_a_subtask_at_a_time():
     """The step-wise API the app's sim thread can drive: next(state) -> subtask, report(verdict, state)."""
-    from hulc2_app.agent.closed_loop import PlanExecution
+    from hulc2_app.planning.closed_loop import PlanExecution
     from hulc2_app.tasks.catalog import get_task
     from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 
@@ -116,7 +116,7 @@ def test_plan_execution_is_driven_a_subtask_at_a_time():
 
 def test_the_end_state_is_checked_once_every_subtask_succeeded():
     """A later subtask undid an earlier one (the policy pressed the red button again): planned again."""
-    from hulc2_app.agent.closed_loop import PlanExecution
+    from hulc2_app.planning.closed_loop import PlanExecution
     from hulc2_app.tasks.catalog import get_task
     from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 

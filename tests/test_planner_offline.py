@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from hulc2_app.agent.closed_loop import seeded_scene
-from hulc2_app.agent.offline_planner import NotUnderstood, OfflinePlanner, understand
-from hulc2_app.agent.skills_api import PlanError
+from hulc2_app.planning.api import PlanError
+from hulc2_app.planning.closed_loop import seeded_scene
+from hulc2_app.planning.offline import NotUnderstood, OfflinePlanner, understand
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.symbolic import apply_effects, symbolic_from_layout
 
@@ -116,7 +116,7 @@ def test_what_is_unfinished_is_what_the_instruction_asked_that_does_not_hold():
 
 
 def test_an_empty_or_huge_instruction_is_refused_before_any_planning():
-    from hulc2_app.agent.llm_planner import LLMConfig, LLMPlanner
+    from hulc2_app.planning.llm import LLMConfig, LLMPlanner
 
     # nothing listens on port 9: a request would fail only after its retries, the check comes first
     llm = LLMPlanner(LLMConfig(base_url="http://127.0.0.1:9/v1", model="m", retries=0, timeout_s=5))

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from hulc2_app.agent.closed_loop import seeded_scene
-from hulc2_app.agent.plan_parser import MAX_CALLS, PlanParseError, parse_plan
-from hulc2_app.agent.plan_prompt import EXAMPLES, build_prompt, state_dict, state_line
-from hulc2_app.agent.skills_api import STOP, PlanError, SkillCall, ground
+from hulc2_app.planning.api import STOP, PlanError, SkillCall, ground
+from hulc2_app.planning.closed_loop import seeded_scene
+from hulc2_app.planning.parser import MAX_CALLS, PlanParseError, parse_plan
+from hulc2_app.planning.prompt import EXAMPLES, build_prompt, state_dict, state_line
 from hulc2_app.tasks.symbolic import symbolic_from_layout
 
 
@@ -101,7 +101,7 @@ def test_the_prompt_states_the_live_scene_in_the_examples_format():
 
 
 def test_an_edited_plan_is_parsed_and_grounded_like_a_completion():
-    from hulc2_app.agent.planner import plan_from_text
+    from hulc2_app.planning.plan import plan_from_text
 
     state = symbolic_from_layout(seeded_scene(1))
     plan = plan_from_text("my own plan", "push_button('red')\nmove_slider('left')\n", state)

@@ -3,10 +3,10 @@ import json
 import numpy as np
 import pytest
 
-from hulc2_app.agent.expert import ExpertAgent
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases, read_paraphrases
 from hulc2_app.evaluate.tasks import evaluate_policy
 from hulc2_app.tasks.catalog import get_task
+from hulc2_app.tasks.expert import ExpertAgent
 
 TASKS = (get_task("lift_red_block_table"), get_task("open_drawer"), get_task("turn_on_green_light"))
 

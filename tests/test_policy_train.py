@@ -12,7 +12,6 @@ import pytest
 import torch
 from test_policy_model import TINY, _embeddings, synthetic_play
 
-from hulc2_app.agent.rollout import rollout
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
 from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
@@ -24,6 +23,7 @@ from hulc2_app.policy.train import prepare_data, train_policy
 from hulc2_app.record.cache import CacheConfig, build_cache, resize_image
 from hulc2_app.record.features import CAMERAS, build_features
 from hulc2_app.tasks.catalog import TASKS, get_task
+from hulc2_app.tasks.episode import rollout
 from hulc2_app.training.events import parse_event
 from hulc2_app.training.run_folder import FILES
 

@@ -4,12 +4,10 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.protocol import AgentGaveUp
-from hulc2_app.agent.rollout import rollout
 from hulc2_app.tasks.catalog import CATALOG, get_task
 from hulc2_app.tasks.chains import choose_task, run_chain, sample_chains
-from hulc2_app.tasks.expert import run_task
+from hulc2_app.tasks.episode import AgentGaveUp, rollout
+from hulc2_app.tasks.expert import ExpertAgent, run_task
 from hulc2_app.tasks.oracle import task_done
 from hulc2_app.tasks.skills import SKILLS, SkillError, for_task
 from hulc2_app.tasks.start_states import sample_start

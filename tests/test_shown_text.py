@@ -18,9 +18,9 @@ from PIL import Image
 from viser._gui_handles import _parse_markdown
 
 from hulc2_app.affordance.predict import Prediction
-from hulc2_app.agent.planner import Plan
-from hulc2_app.agent.skills_api import Step
 from hulc2_app.annotate.store import Window
+from hulc2_app.planning.api import Step
+from hulc2_app.planning.plan import Plan
 from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import Recorder

@@ -1,1 +1,2 @@
-"""Agents: anything that acts on the play table (the scripted expert, later learned policies) and their rollouts."""
+"""The learned agents, built by kind (agent/protocol.py KINDS): HULC++, the policy alone, the model-based approach
+alone, and the scripted expert beside them; what an agent is and how an episode runs are tasks/episode.py's."""

@@ -10,7 +10,7 @@ came to such an interaction, and turn the hand to play's heading where play's is
 run's approach style, affordance/approach_style.py: closed to press or push, open to grasp; a held block
 stays held). A run without styles approaches the paper's way.
 The approach's steps report phase "approach", which the rollout does not count against the step budget
-(agent/rollout.py).
+(tasks/episode.py).
 
 make_agent builds any agent behind the rollout API by kind: hulc2 (the above), hulc (the policy alone),
 expert (the scripted skills, the ceiling) and approach (the model-based approach only: what the policy adds).
@@ -25,14 +25,14 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, Agent, AgentFactory, AgentGaveUp
-from hulc2_app.agent.rollout import APPROACH
+from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, AgentFactory
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import yaw_of
 from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.episode import APPROACH, Agent, AgentGaveUp
+from hulc2_app.tasks.expert import ExpertAgent
 from hulc2_app.tasks.skills import SAFE_Z
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, Waypoint, follow, unwrap_yaw
 

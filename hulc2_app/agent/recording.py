@@ -15,12 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.protocol import Agent
-from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
 from hulc2_app.sim.observation import Observation
 from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.episode import Agent, RolloutResult
 
 SOURCE = "agent"
 

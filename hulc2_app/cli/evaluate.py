@@ -8,42 +8,17 @@ import json
 import sys
 from pathlib import Path
 
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS
-from hulc2_app.cli.common import AddCommand, UsageError, say
-from hulc2_app.cli.plan import llm_arguments
+from hulc2_app.agent.protocol import KINDS
+from hulc2_app.cli.common import AddCommand, UsageError, agent_checkpoints, llm_arguments, llm_config, loop_config, say
 from hulc2_app.config import FOLDERS
 
 MAX_RESULT_BYTES = 200_000_000
-
-
-def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | None:
-    """The chosen checkpoint, else the active one of its kind in models (the Train tab's choice)."""
-    if what not in CHECKPOINTS[kind]:
-        return None
-    if chosen:
-        return chosen
-    if what == "affordance":
-        from hulc2_app.affordance.runs import active_run as active
-    else:
-        from hulc2_app.policy.runs import active_policy as active
-    run = active(models)
-    if run is None:
-        raise UsageError(f"the {kind} agent needs a {what} model and {models} has no usable one; train one "
-                         f"(`train {what}`) or name one with --{what}")
-    return str(run.path)
-
-
-def agent_checkpoints(kind: str, args: argparse.Namespace) -> tuple[str | None, str | None]:
-    """(affordance, policy) for the agent kind from --affordance/--policy, else the active ones in --models."""
-    return (_checkpoint(kind, "affordance", args.affordance, args.models),
-            _checkpoint(kind, "policy", args.policy, args.models))
 
 
 def _abstract(args: argparse.Namespace) -> dict:
     """`eval --abstract FILE`: each agent on the abstract instructions, planned and run in closed loop."""
     from tqdm import tqdm
 
-    from hulc2_app.cli.plan import llm_config, loop_config
     from hulc2_app.evaluate.abstract import read_cases, run_abstract
 
     cases = read_cases(args.abstract)

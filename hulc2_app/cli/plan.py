@@ -5,47 +5,15 @@ from __future__ import annotations
 
 import argparse
 
-from hulc2_app.agent.closed_loop import LoopConfig
 from hulc2_app.agent.protocol import KINDS
-from hulc2_app.cli.common import AddCommand, UsageError, open_env
+from hulc2_app.cli.common import AddCommand, agent_checkpoints, llm_arguments, llm_config, loop_config, open_env
 from hulc2_app.config import FOLDERS
-from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
-
-
-def llm_arguments(p: argparse.ArgumentParser) -> None:
-    """The backend's flags (plan and eval --abstract); the key only from the environment, never a flag."""
-    p.add_argument("--backend", choices=("offline", "openai"), default="offline",
-                   help="offline: the built-in planner; openai: an OpenAI-compatible server (llama.cpp, Ollama, "
-                        "vLLM, OpenAI) at HULC2_LLM_BASE_URL / OPENAI_BASE_URL, key in HULC2_LLM_API_KEY / "
-                        "OPENAI_API_KEY")
-    p.add_argument("--llm-url", help="the server's base URL, e.g. http://127.0.0.1:8080/v1 (default: the environment)")
-    p.add_argument("--llm-model", help="the model name the server knows (default: HULC2_LLM_MODEL / OPENAI_MODEL)")
-    p.add_argument("--llm-endpoint", choices=("chat", "completions"), help="chat (default) or plain completions")
-    add_arguments(p, LoopConfig)  # --max-retries, --max-replans, --max-subtasks (agent/closed_loop.py)
-
-
-def loop_config(args: argparse.Namespace):
-    """The closed loop's bounds from the flags (a ConfigError names the flag)."""
-    try:
-        return LoopConfig(**values_from(args, LoopConfig))
-    except ConfigError as exc:
-        raise UsageError(on_command_line(exc, LoopConfig)) from None
-
-
-def llm_config(args: argparse.Namespace):
-    """The LLMConfig the flags and the environment give (None for the offline backend)."""
-    if args.backend != "openai":
-        return None
-    from hulc2_app.agent.llm_planner import LLMConfig
-
-    return LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model, endpoint=args.llm_endpoint)
 
 
 def _plan(args: argparse.Namespace) -> dict:
-    from hulc2_app.agent.closed_loop import observe, run_plan, seeded_scene
-    from hulc2_app.agent.plan_prompt import state_line
-    from hulc2_app.agent.planner import make_planner
-    from hulc2_app.cli.evaluate import agent_checkpoints
+    from hulc2_app.planning.closed_loop import observe, run_plan, seeded_scene
+    from hulc2_app.planning.factory import make_planner
+    from hulc2_app.planning.prompt import state_line
     from hulc2_app.tasks.chains import default_attempt
 
     llm = llm_config(args)
@@ -66,7 +34,7 @@ def _plan(args: argparse.Namespace) -> dict:
         result = run_plan(env, planner, args.instruction, default_attempt(env, make(env, args.seed), args.max_steps),
                           loop_config(args))
         if not result.plans:
-            from hulc2_app.agent.skills_api import PlanError
+            from hulc2_app.planning.api import PlanError
 
             raise PlanError(result.stopped or "no plan")
         return out | result.plans[0].to_dict() | {"agent": args.agent, "execution": result.to_dict(),

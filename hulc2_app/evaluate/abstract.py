@@ -4,8 +4,8 @@ A case file is a JSON list of {"instruction", "seed", "expect"}: the seed draws 
 theirs, and "expect" states the end state as symbolic facts:
   "drawer_open": bool, "slider_left": bool, "hand_free": bool, "lights": {colour: bool},
   "location": {block: surface or a list of surfaces (any of them)}, "stacked_on": {top block: block below}.
-Each case is planned (agent/planner.py) from the scene as the simulation reports it and run with the agent
-(agent/closed_loop.py); the figures are the share of plans that parse, the subgoals done in a row (the
+Each case is planned (planning/plan.py) from the scene as the simulation reports it and run with the agent
+(planning/closed_loop.py); the figures are the share of plans that parse, the subgoals done in a row (the
 HULC++ paper's measure; also for the long cases alone: 5 subtasks or more), and the share whose end state
 holds every expected fact (a case without a plan fails, whatever its scene).
 """
@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.closed_loop import LoopConfig, observe, run_plan, seeded_scene
 from hulc2_app.agent.hulc2 import agent_factory
-from hulc2_app.agent.plan_prompt import state_line
-from hulc2_app.agent.planner import make_planner
 from hulc2_app.config import SimConfig
 from hulc2_app.evaluate.paraphrases import EvaluationError
+from hulc2_app.planning.closed_loop import LoopConfig, observe, run_plan, seeded_scene
+from hulc2_app.planning.factory import make_planner
+from hulc2_app.planning.prompt import state_line
 from hulc2_app.policy.config import MAX_STEPS
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.layout import BLOCKS, LIGHTS, SURFACES

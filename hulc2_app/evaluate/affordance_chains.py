@@ -21,13 +21,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hulc2_app.affordance.predict import AffordancePredictor
-from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.evaluate.benchmark import MAX_CHAINS
 from hulc2_app.evaluate.failures import AFFORDANCE_MISS, affordance_hit, expert_interaction
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task
 from hulc2_app.tasks.chains import default_attempt, run_chain, sample_chains
+from hulc2_app.tasks.episode import RolloutResult
 
 # the names for the catalog's categories, in the catalog's order; a new category is shown as named
 FAMILY_NAMES = {"drawer": "drawer", "slider": "sliding door", "light": "lights", "lift": "lifts",

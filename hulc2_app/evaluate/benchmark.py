@@ -24,7 +24,6 @@ import numpy as np
 from hulc2_app.agent.hulc2 import Hulc2Config, agent_factory
 from hulc2_app.agent.protocol import AgentFactory
 from hulc2_app.agent.recording import AgentRecording
-from hulc2_app.agent.rollout import RolloutResult, rollout
 from hulc2_app.config import SimConfig
 from hulc2_app.evaluate.failures import affordance_miss, diagnose, expert_interaction, release_lands
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
@@ -33,6 +32,7 @@ from hulc2_app.record.recorder import new_recording_name
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.chains import Chain, run_chain, sample_chains, success_rates
+from hulc2_app.tasks.episode import RolloutResult, rollout
 
 MAX_CHAINS = 10_000
 MAX_WORKERS = 64

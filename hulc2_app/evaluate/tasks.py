@@ -19,11 +19,11 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from hulc2_app.agent.protocol import AgentFactory
-from hulc2_app.agent.rollout import rollout
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.policy.config import MAX_STEPS, STARTS
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import CATALOG, Task
+from hulc2_app.tasks.episode import rollout
 from hulc2_app.tasks.handover import HandoverError, approach_to_handover
 from hulc2_app.tasks.start_states import sample_start
 

@@ -1,4 +1,4 @@
-"""A trained policy as an Agent (agent/protocol.py): the instruction embedded once per reset, then one model step
+"""A trained policy as an Agent (tasks/episode.py): the instruction embedded once per reset, then one model step
 per observation.
 
 A frame's inputs are made from the observation the way training read them from the cache: robot_obs and

@@ -12,12 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hulc2_app.agent.expert import ExpertAgent
-from hulc2_app.agent.protocol import Agent
-from hulc2_app.agent.rollout import RolloutResult, rollout
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import CATALOG, CATEGORIES, Task, get_task
+from hulc2_app.tasks.episode import Agent, RolloutResult, rollout
+from hulc2_app.tasks.expert import ExpertAgent
 from hulc2_app.tasks.symbolic import SymbolicState, apply_effects, satisfied, symbolic_from_layout
 
 # how one subtask of a chain is tried: the rollout's result (run_chain's default: the agent with the catalog wording)

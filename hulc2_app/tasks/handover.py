@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hulc2_app.agent.rollout import StepHook
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks import skills
 from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.episode import StepHook
 from hulc2_app.tasks.oracle import task_done
 from hulc2_app.tasks.symbolic import snapshot
 from hulc2_app.tasks.waypoints import Waypoint, follow

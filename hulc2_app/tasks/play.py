@@ -18,7 +18,6 @@ from typing import Literal
 
 import numpy as np
 
-from hulc2_app.agent.rollout import RolloutResult, StepHook
 from hulc2_app.config import PlayConfig
 from hulc2_app.sim import layout
 from hulc2_app.sim.controller import HOME_ARM_Q
@@ -27,6 +26,7 @@ from hulc2_app.sim.rotations import yaw_of
 from hulc2_app.tasks import skills
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.chains import feasible
+from hulc2_app.tasks.episode import RolloutResult, StepHook
 from hulc2_app.tasks.expert import run_task
 from hulc2_app.tasks.symbolic import SymbolicState, apply_effects, snapshot, symbolic
 from hulc2_app.tasks.waypoints import Waypoint, follow

@@ -21,20 +21,20 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.closed_loop import LoopConfig, observe
 from hulc2_app.agent.hulc2 import agent_factory
-from hulc2_app.agent.planner import Plan
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, Agent, AgentFactory
+from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, AgentFactory
 from hulc2_app.agent.recording import AgentRecording
-from hulc2_app.agent.rollout import RolloutResult
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
+from hulc2_app.planning.closed_loop import LoopConfig, observe
+from hulc2_app.planning.plan import Plan
 from hulc2_app.policy.config import MAX_STEPS
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
 from hulc2_app.sim.observation import Observation
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import instruction_for, sample_chains
+from hulc2_app.tasks.episode import Agent, RolloutResult
 from hulc2_app.training.run_folder import WEIGHTS, Run
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.judge import Judgement, TaskJudge

@@ -17,11 +17,12 @@ import threading
 import numpy as np
 import viser
 
-from hulc2_app.agent.closed_loop import LoopConfig
-from hulc2_app.agent.planner import BACKENDS, Plan
 from hulc2_app.agent.protocol import KINDS
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
+from hulc2_app.planning.closed_loop import LoopConfig
+from hulc2_app.planning.factory import BACKENDS
+from hulc2_app.planning.plan import Plan
 from hulc2_app.tasks.catalog import CATALOG
 from hulc2_app.training.settings import form_items
 from hulc2_app.ui.agent import AgentController

@@ -1,10 +1,10 @@
 """A plan in the Agent tab: an abstract instruction planned on the live scene, shown as editable skill calls,
 then carried out in closed loop by the tab's agent, a subtask at a time.
 
-The planner (agent/planner.py: the offline one by default, or an OpenAI-compatible server configured from
+The planner (planning/plan.py: the offline one by default, or an OpenAI-compatible server configured from
 the environment) writes the plan; the user may edit its calls, which are parsed against the skill API's
-whitelist and grounded in the scene as it is (agent/skills_api.py), never executed. The run is the closed
-loop's (agent/closed_loop.py PlanExecution): the oracle's verdict after each subtask, retries, replans. An
+whitelist and grounded in the scene as it is (planning/api.py), never executed. The run is the closed
+loop's (planning/closed_loop.py PlanExecution): the oracle's verdict after each subtask, retries, replans. An
 edited plan is replanned from its own calls (those from the failed one on, grounded again), not from the
 planner's reading of the instruction, since the user's edit is what they asked for.
 """
@@ -15,13 +15,14 @@ import logging
 from bisect import bisect_right
 from dataclasses import dataclass, replace
 
-from hulc2_app.agent.closed_loop import PlanExecution
-from hulc2_app.agent.plan_parser import parse_plan
-from hulc2_app.agent.plan_prompt import state_line
-from hulc2_app.agent.planner import Plan, Planner, make_planner
-from hulc2_app.agent.protocol import Agent, AgentFactory
-from hulc2_app.agent.rollout import RolloutResult
-from hulc2_app.agent.skills_api import SkillCall, Step, ground
+from hulc2_app.agent.protocol import AgentFactory
+from hulc2_app.planning.api import SkillCall, Step, ground
+from hulc2_app.planning.closed_loop import PlanExecution
+from hulc2_app.planning.factory import make_planner
+from hulc2_app.planning.parser import parse_plan
+from hulc2_app.planning.plan import Plan, Planner
+from hulc2_app.planning.prompt import state_line
+from hulc2_app.tasks.episode import Agent, RolloutResult
 from hulc2_app.tasks.symbolic import SymbolicState
 from hulc2_app.ui.images import code
 from hulc2_app.untrusted import markdown_text
@@ -39,7 +40,7 @@ def backend_text(backend: str) -> str:
     settings from the environment shown as text."""
     if backend == "offline":
         return "the built-in planner (no model needed)"
-    from hulc2_app.agent.llm_planner import LLMConfig
+    from hulc2_app.planning.llm import LLMConfig
 
     public = LLMConfig.from_env().public()
     return (f"model {code(public['model'])} at {code(public['base_url'])} "

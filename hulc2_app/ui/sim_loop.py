@@ -19,12 +19,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hulc2_app.agent.protocol import Agent
-from hulc2_app.agent.rollout import Episode, RolloutResult
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
 from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import mat_to_rotvec, quat_to_mat
 from hulc2_app.tasks.catalog import Task
+from hulc2_app.tasks.episode import Agent, Episode, RolloutResult
 
 Listener = Callable[[PlayTableEnv, dict, StepInfo], None]
 Stepped = tuple[np.ndarray, Observation, StepInfo]

@@ -1,10 +1,19 @@
-"""Rollouts: one agent on one task from the current state, judged by the oracle after every step.
+"""Episodes: what anything that acts on the play table implements, and one agent on one task from the current
+state, judged by the oracle after every step.
+
+An agent (the scripted expert, tasks/expert.py; the learned ones, agent/) is reset with an instruction (and
+the task, which only the scripted expert may use) and then asked for one rel action per observation. When
+it has nothing left to do it raises AgentGaveUp; the episode, not the agent, decides success, by asking the
+oracle after every step.
 
 CALVIN's protocol: a subtask ends at the first step the oracle says done, or when its step budget is
 spent. `Episode` is that bookkeeping a step at a time, so the same code serves `rollout` (a loop,
 headless) and the app's sim thread (one step per 15 Hz tick). Steps an agent takes in its APPROACH phase
 (HULC++'s model-based controller bringing the hand near the object) do not count against the budget, as in
 the HULC++ paper; they are counted apart. The agent bounds its approach itself.
+
+It lives with the tasks, below every agent, so the task layer (chains, scripted play, the handover states)
+runs episodes without knowing any learned agent.
 """
 
 from __future__ import annotations
@@ -12,17 +21,42 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
-from hulc2_app.agent.protocol import Agent, AgentGaveUp
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import PlayTableEnv, StepInfo
 from hulc2_app.sim.observation import Observation
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.oracle import task_done
 from hulc2_app.tasks.symbolic import snapshot
+
+
+class AgentGaveUp(Hulc2Error):
+    """Raised by Agent.act when the agent has no further action for its instruction (the message says why)."""
+
+
+class Agent(Protocol):
+    """Acts on the play table towards an instruction, one 7-D rel action in [-1, 1] per observation."""
+
+    def reset(self, instruction: str, obs: Observation, task: Task | None = None) -> None:
+        """Start on a new instruction from the current observation (task: for agents that need it)."""
+        ...
+
+    def act(self, obs: Observation) -> np.ndarray:
+        """The next rel action; raises AgentGaveUp when there is none, Hulc2Error when it cannot act."""
+        ...
+
+    @property
+    def phase(self) -> str:
+        """What drives the arm now, for the status line and the results ("scripted", "learned", ...)."""
+        ...
+
+    def info(self) -> dict:
+        """A few JSON-friendly facts about the agent's current state, for display."""
+        ...
+
 
 StepHook = Callable[[np.ndarray, Observation, StepInfo], None]
 Failure = Literal["budget", "gave_up", "error", "stopped"]

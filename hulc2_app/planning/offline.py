@@ -1,6 +1,6 @@
 """The built-in planner: abstract instructions to skill calls by rules over the symbolic state, no model.
 
-The instruction is read as goals (agent/instruction_goals.py); each goal is then grounded in the state as
+The instruction is read as goals (planning/goals.py); each goal is then grounded in the state as
 the plan so far leaves it: what already holds is skipped, preconditions are added (a held block is put away
 before the hand is needed, the drawer opened before a block goes in or comes out of it, a stack taken apart
 before its lower block is moved, a block in the way moved to a place the instruction does not fill). What it
@@ -14,10 +14,10 @@ already stored stay; the drawer ends closed.
 
 from __future__ import annotations
 
-from hulc2_app.agent.instruction_goals import Goal, NotUnderstood, understand
-from hulc2_app.agent.plan_prompt import state_line
-from hulc2_app.agent.planner import Plan
-from hulc2_app.agent.skills_api import PLACES, PlanError, SkillCall, Step, ground_call, where
+from hulc2_app.planning.api import PLACES, PlanError, SkillCall, Step, ground_call, where
+from hulc2_app.planning.goals import Goal, NotUnderstood, understand
+from hulc2_app.planning.plan import Plan
+from hulc2_app.planning.prompt import state_line
 from hulc2_app.sim.layout import BLOCKS, REGIONS
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.symbolic import SymbolicState, stack_base, stack_top

@@ -27,7 +27,7 @@ OBJECTS = tuple(f"{b}_block" for b in BLOCKS)
 # what each parameter accepts; a block may also be named by its colour alone ("red")
 VALUES: dict[str, tuple[str, ...]] = {"obj": OBJECTS, "on": OBJECTS, "loc": PLACES, "color": LIGHTS,
                                       "side": SIDES, "direction": SIDES}
-SKILLS: dict[str, tuple[str, ...]] = {  # name -> parameters, in the paper's order first
+API_CALLS: dict[str, tuple[str, ...]] = {  # name -> parameters, in the paper's order first
     "open_drawer": (),
     "close_drawer": (),
     "pick_and_place": ("obj", "loc"),

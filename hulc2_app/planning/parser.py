@@ -1,7 +1,7 @@
 """Reading a plan out of a language model's completion, against a whitelist; nothing in it is ever executed.
 
 Each line is parsed with Python's `ast` as one expression and must be a call of the skill API
-(agent/skills_api.py) by its bare name with quoted literal arguments that name known objects, places,
+(planning/api.py) by its bare name with quoted literal arguments that name known objects, places,
 colours or sides. Anything else (an import, an assignment, attribute access, a name, a nested call, a
 call outside the API, an unknown object) rejects the whole plan with the offending line. The plan ends
 at the stop marker; blank lines, comments and code fences are skipped, a repeated `state = ...` line
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import ast
 
-from hulc2_app.agent.skills_api import OBJECTS, SKILLS, STOP, VALUES, PlanError, SkillCall
+from hulc2_app.planning.api import API_CALLS, OBJECTS, STOP, VALUES, PlanError, SkillCall
 from hulc2_app.untrusted import code_points, visible
 
 MAX_CALLS = 30  # far more than any instruction needs (the longest catalog chain is 5 tasks)
@@ -84,9 +84,9 @@ def parse_line(line: str, number: int = 1) -> SkillCall:
     if not isinstance(node.func, ast.Name):
         raise PlanParseError(number, line, "only skills of the API can be called, by their names")
     name = node.func.id
-    if name not in SKILLS:
-        raise PlanParseError(number, line, f"{code_points(name)} is not a skill of the API (known: {', '.join(SKILLS)})")
-    params = SKILLS[name]
+    if name not in API_CALLS:
+        raise PlanParseError(number, line, f"{code_points(name)} is not a skill of the API (known: {', '.join(API_CALLS)})")
+    params = API_CALLS[name]
     values: dict[str, str] = {}
     for param, arg in zip(params, node.args, strict=False):
         values[param] = _literal(arg, number, line)

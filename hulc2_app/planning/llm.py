@@ -1,8 +1,8 @@
 """Plans from a language model behind an OpenAI-compatible HTTP API (llama.cpp's server, Ollama, vLLM, OpenAI).
 
-The HULC++ paper's few-shot prompt (agent/plan_prompt.py) is sent at temperature 0 with the stop marker, to
+The HULC++ paper's few-shot prompt (planning/prompt.py) is sent at temperature 0 with the stop marker, to
 the chat endpoint (`/chat/completions`) or the plain completions endpoint (`/completions`); the answer goes
-through the same whitelist parser as any plan (agent/plan_parser.py) and is never executed. Each try has one
+through the same whitelist parser as any plan (planning/parser.py) and is never executed. Each try has one
 deadline for the whole answer (connecting, the status line, headers and body: a server trickling a byte at a
 time ends there too; only a TLS handshake is bounded per read) and a size limit; tries are retried a bounded
 number of times when the server is unreachable, times out or answers 429/5xx; other refusals and malformed
@@ -28,9 +28,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from hulc2_app.agent.plan_prompt import build_prompt
-from hulc2_app.agent.planner import Plan, checked_instruction, plan_from_text
-from hulc2_app.agent.skills_api import STOP, PlanError
+from hulc2_app.planning.api import STOP, PlanError
+from hulc2_app.planning.plan import Plan, checked_instruction, plan_from_text
+from hulc2_app.planning.prompt import build_prompt
 from hulc2_app.tasks.symbolic import SymbolicState
 
 SYSTEM = ("You write robot plans. Continue the last block of the user's text: one skill call per line, as in "

@@ -1,4 +1,4 @@
-"""Reading an instruction as goals, for the offline planner (agent/offline_planner.py grounds them).
+"""Reading an instruction as goals, for the offline planner (planning/offline.py grounds them).
 
 Clause by clause, in the order said ("A then B", "A and B", "in this order"): any catalog wording (training or
 held-out) is its task; beyond the catalog the lights ("turn off all the lights"), the drawer, the sliding door,
@@ -12,8 +12,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from hulc2_app.agent.planner import checked_instruction
-from hulc2_app.agent.skills_api import PLACES, PlanError
+from hulc2_app.planning.api import PLACES, PlanError
+from hulc2_app.planning.plan import checked_instruction
 from hulc2_app.sim.layout import BLOCKS, LIGHTS
 from hulc2_app.tasks.catalog import CATALOG, get_task
 

@@ -9,13 +9,13 @@ simulation reports, for the examples and the live scene alike.
 
 from __future__ import annotations
 
-from hulc2_app.agent.skills_api import PLACES, SIDES, SKILLS, STOP
+from hulc2_app.planning.api import API_CALLS, PLACES, SIDES, STOP
 from hulc2_app.sim.layout import BLOCKS, LIGHTS
 from hulc2_app.tasks.symbolic import SymbolicState
 
 HEADER = (
     "# Robot plans: each block gives the scene's state, an instruction, then one skill call per line.\n"
-    "# Skills: " + ", ".join(f"{name}({', '.join(params)})" for name, params in SKILLS.items()) + "\n"
+    "# Skills: " + ", ".join(f"{name}({', '.join(params)})" for name, params in API_CALLS.items()) + "\n"
     f"# obj/on: {', '.join(repr(f'{b}_block') for b in BLOCKS)}; loc: {', '.join(map(repr, PLACES))}; "
     f"color: {', '.join(map(repr, LIGHTS))}; side/direction: {', '.join(map(repr, SIDES))}\n"
     "# push_button toggles its light; pick_and_place and stack pick the block up themselves.\n"

@@ -1,10 +1,10 @@
 """Abstract instructions to plans: what a planner returns and how one is chosen.
 
 A Plan is the skill calls a backend wrote and the catalog subtasks they ground to in the scene's symbolic
-state (agent/skills_api.py), each with the catalog wording the low-level agent is given. Two backends:
-the built-in offline planner (agent/offline_planner.py, the default, no model download) and any
-OpenAI-compatible server (agent/llm_planner.py) prompted as in the HULC++ paper. The closed loop
-(agent/closed_loop.py) asks the same planner again from the new state when a subtask fails, and once all
+state (planning/api.py), each with the catalog wording the low-level agent is given. Two backends:
+the built-in offline planner (planning/offline.py, the default, no model download) and any
+OpenAI-compatible server (planning/llm.py) prompted as in the HULC++ paper. The closed loop
+(planning/closed_loop.py) asks the same planner again from the new state when a subtask fails, and once all
 succeeded what is still unfinished; plan_from_text makes a plan of calls a person wrote or edited.
 """
 
@@ -13,11 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from hulc2_app.agent.skills_api import PlanError, SkillCall, Step, ground
-from hulc2_app.errors import Hulc2Error
+from hulc2_app.planning.api import PlanError, SkillCall, Step, ground
+from hulc2_app.planning.parser import parse_plan
+from hulc2_app.planning.prompt import state_line
 from hulc2_app.tasks.symbolic import SymbolicState
-
-BACKENDS = ("offline", "openai")
 
 
 @dataclass
@@ -76,24 +75,7 @@ def plan_from_text(instruction: str, text: str, state: SymbolicState, backend: s
                    complete: bool = True) -> Plan:
     """A plan from skill calls written as text (a model's completion, or a plan the user edited): parsed
     against the whitelist, then grounded in the state; PlanParseError or PlanError quote the offending line."""
-    from hulc2_app.agent.plan_parser import parse_plan
-    from hulc2_app.agent.plan_prompt import state_line
-
     calls = parse_plan(text, complete)
     steps, skipped, _ = ground(calls, state)
     return Plan(instruction, backend, state_line(state), calls, steps, skipped,
                 completion=text if backend != "edited" else None)
-
-
-def make_planner(backend: str = "offline", llm=None) -> Planner:
-    """The planner of a backend: 'offline' (built in) or 'openai' (llm: an LLMConfig, else read from the
-    environment)."""
-    if backend == "offline":
-        from hulc2_app.agent.offline_planner import OfflinePlanner
-
-        return OfflinePlanner()
-    if backend == "openai":
-        from hulc2_app.agent.llm_planner import LLMConfig, LLMPlanner
-
-        return LLMPlanner(llm if llm is not None else LLMConfig.from_env())
-    raise Hulc2Error(f"unknown planner backend {backend!r}; choose one of {', '.join(BACKENDS)}")

@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hulc2_app.agent.planner import Plan, Planner
-from hulc2_app.agent.rollout import RolloutResult
-from hulc2_app.agent.skills_api import PlanError, Step, describe
+from hulc2_app.planning.api import PlanError, Step, describe
+from hulc2_app.planning.plan import Plan, Planner
 from hulc2_app.sim import layout
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.chains import Attempt
+from hulc2_app.tasks.episode import RolloutResult
 from hulc2_app.tasks.symbolic import SymbolicState, holds, snapshot, symbolic
 from hulc2_app.training.settings import FormField, check_settings, setting
 
