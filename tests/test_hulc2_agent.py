@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hulc2_app.agent.hulc2 import AgentKindError, Hulc2Agent, Hulc2Config, agent_factory, approach_waypoints, make_agent
+from hulc2_app.agent.hulc2 import Hulc2Agent, Hulc2Config, approach_waypoints
+from hulc2_app.agent.kinds import AgentKindError, agent_factory, make_agent
 from hulc2_app.sim.rotations import wrap_angle, yaw_of
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.episode import AgentGaveUp, rollout
@@ -180,3 +181,28 @@ def test_agents_are_refused_clearly(render_env, tmp_path):
     with pytest.raises(AgentKindError, match="the policy checkpoint .*gone does not exist"):
         make_agent("hulc", render_env, policy=tmp_path / "gone")
     assert make_agent("expert", render_env).phase == "scripted"
+
+
+def test_a_new_agent_kind_is_one_registry_entry(monkeypatch):
+    # everything that lists, builds or judges agents reads the registry: a kind added there runs in the benchmark
+    # and is named in the commands' help, nothing else touched
+    from hulc2_app.agent.kinds import AGENT_KINDS, AgentKind, kinds_help
+    from hulc2_app.evaluate.benchmark import BenchmarkSpec, run_benchmark
+
+    class Still:
+        phase = "still"
+
+        def reset(self, instruction, obs, task=None):
+            pass
+
+        def act(self, obs):
+            return np.r_[np.zeros(6), 1.0]
+
+        def info(self):
+            return {}
+
+    monkeypatch.setitem(AGENT_KINDS, "still", AgentKind("still", "holds still", (), lambda env, seed, loaded: Still()))
+    assert "still: holds still" in kinds_help()
+    summary = run_benchmark(BenchmarkSpec("still", seed=1, max_steps=3), chains=1)
+    (run,) = summary["results"][0]["runs"]
+    assert summary["agent"] == "still" and (run["steps"], run["reason"], run["cause"]) == (3, "budget", "budget")

@@ -16,7 +16,7 @@ import pytest
 import viser
 from conftest import free_port, wait_for
 
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.kinds import AGENT_KINDS
 from hulc2_app.planning import llm as llm_planner
 from hulc2_app.planning.api import STOP, SkillCall
 from hulc2_app.planning.closed_loop import seeded_scene
@@ -219,7 +219,7 @@ class _SlowController:
     """The part of AgentController "Plan it" uses: plan() waits for the test to let each request answer."""
 
     def __init__(self) -> None:
-        self.kind = KINDS[0]
+        self.kind = next(iter(AGENT_KINDS))
         self.loop = SimpleNamespace(obs={"rgb_static": np.zeros((8, 8, 3), np.uint8)}, add_listener=lambda f: None)
         self.judge = SimpleNamespace(judge=self._no_judge)
         self.planned = None

@@ -18,21 +18,18 @@ expert (the scripted skills, the ceiling) and approach (the model-based approach
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, AgentFactory
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.sim.env import ROBOT_OBS_NAMES, PlayTableEnv
 from hulc2_app.sim.observation import Observation
 from hulc2_app.sim.rotations import yaw_of
 from hulc2_app.tasks.catalog import Task
 from hulc2_app.tasks.episode import APPROACH, Agent, AgentGaveUp
-from hulc2_app.tasks.expert import ExpertAgent
 from hulc2_app.tasks.skills import SAFE_Z
 from hulc2_app.tasks.waypoints import YAW_HIGH, YAW_LOW, Waypoint, follow, unwrap_yaw
 
@@ -50,10 +47,6 @@ class Predictor(Protocol):
 
     def predict(self, rgb_static: np.ndarray, text: str, calibration: CameraCalibration) -> Prediction:
         ...
-
-
-class AgentKindError(Hulc2Error, ValueError):
-    """An agent that cannot be built as asked (unknown kind, a checkpoint missing); the message says why."""
 
 
 @dataclass(frozen=True)
@@ -257,58 +250,3 @@ class ApproachAgent:
         target = self.approach.target
         return {"phase": self.phase, "prediction": target.to_dict() if target else None,
                 "steps": {APPROACH: self.approach.steps}, "approach_left_m": self.approach.left}
-
-
-def agent_factory(kind: str, affordance: str | Path | None = None, policy: str | Path | None = None,
-                  config: Hulc2Config = Hulc2Config()) -> AgentFactory:
-    """Load what a kind needs once (AgentKindError or CheckpointError now, before any rollout) and return
-    make(env, seed): a fresh agent for one rollout."""
-    if kind not in KINDS:
-        raise AgentKindError(f"unknown agent {kind!r}; choose one of {', '.join(KINDS)}")
-    if kind == "expert":
-        return lambda env, seed: ExpertAgent(env, rng=np.random.default_rng(seed))
-    make_policy = language = None
-    if "policy" in CHECKPOINTS[kind]:
-        make_policy, language = _policy_maker(kind, policy)
-    predictor = _predictor(kind, affordance, language) if "affordance" in CHECKPOINTS[kind] else None
-    if kind == "hulc":
-        return lambda env, seed: make_policy(seed)
-    if kind == "approach":
-        return lambda env, seed: ApproachAgent(env, predictor, config)
-    return lambda env, seed: Hulc2Agent(env, predictor, make_policy(seed), config)
-
-
-def make_agent(kind: str, env: PlayTableEnv, affordance: str | Path | None = None, policy: str | Path | None = None,
-               seed: int = 0, config: Hulc2Config = Hulc2Config()) -> Agent:
-    """One agent of a kind (hulc2, hulc, expert, approach) on env, with the checkpoints it needs."""
-    return agent_factory(kind, affordance, policy, config)(env, seed)
-
-
-def _checkpoint(kind: str, what: str, folder: str | Path | None) -> Path:
-    if folder is None:
-        raise AgentKindError(f"the {kind} agent needs a trained {what} checkpoint; choose one")
-    if not Path(folder).is_dir():
-        raise AgentKindError(f"the {what} checkpoint {folder} does not exist")
-    return Path(folder)
-
-
-def _predictor(kind: str, folder: str | Path | None, language=None) -> Predictor:
-    from hulc2_app.affordance.predict import AffordancePredictor  # torch: only for the learned kinds
-    from hulc2_app.affordance.runs import read_config
-
-    folder = _checkpoint(kind, "affordance", folder)
-    if language is not None and read_config(folder)["language_model"] != language.name:
-        language = None  # trained with another sentence encoder: it loads its own
-    return AffordancePredictor(folder, language)
-
-
-def _policy_maker(kind: str, folder: str | Path | None) -> tuple[Callable[[int], Agent], object]:
-    """(seed -> a PolicyAgent, the sentence encoder they share)."""
-    from hulc2_app.policy.agent import PolicyAgent
-    from hulc2_app.policy.checkpoint import read_config
-    from hulc2_app.policy.encoders import FeatureEncoders
-
-    folder = _checkpoint(kind, "policy", folder)
-    encoders = FeatureEncoders.for_policy(read_config(folder), folder)
-    first = PolicyAgent(folder, encoders)  # checks the checkpoint now; its sentence encoder serves every agent
-    return (lambda seed: PolicyAgent(folder, encoders, first.language, seed=seed)), first.language

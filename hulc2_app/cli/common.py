@@ -8,9 +8,10 @@ import sys
 from collections.abc import Callable
 from typing import Any, TextIO
 
-from hulc2_app.agent.protocol import CHECKPOINTS
+from hulc2_app.agent.kinds import AGENT_KINDS
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.planning.closed_loop import LoopConfig
+from hulc2_app.planning.factory import BACKENDS
 from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
 from hulc2_app.untrusted import terminal_text
 
@@ -51,7 +52,7 @@ def open_store(recordings: str):
 # the flags `plan --execute` and `eval` share: the planner backend, the closed loop's bounds, the checkpoints
 def llm_arguments(p: argparse.ArgumentParser) -> None:
     """The backend's flags (plan and eval --abstract); the key only from the environment, never a flag."""
-    p.add_argument("--backend", choices=("offline", "openai"), default="offline",
+    p.add_argument("--backend", choices=BACKENDS, default="offline",
                    help="offline: the built-in planner; openai: an OpenAI-compatible server (llama.cpp, Ollama, "
                         "vLLM, OpenAI) at HULC2_LLM_BASE_URL / OPENAI_BASE_URL, key in HULC2_LLM_API_KEY / "
                         "OPENAI_API_KEY")
@@ -80,7 +81,7 @@ def llm_config(args: argparse.Namespace):
 
 def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | None:
     """The chosen checkpoint, else the active one of its kind in models (the Train tab's choice)."""
-    if what not in CHECKPOINTS[kind]:
+    if what not in AGENT_KINDS[kind].checkpoints:
         return None
     if chosen:
         return chosen

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.kinds import AGENT_KINDS, kinds_help
 from hulc2_app.cli.common import AddCommand, UsageError, agent_checkpoints, llm_arguments, llm_config, loop_config, say
 from hulc2_app.config import FOLDERS
 
@@ -110,10 +110,8 @@ def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
     p = add("eval", "CALVIN's long-horizon benchmark on our table: seeded chains of 5 subtasks, each in a held-out "
                     "wording, judged by the oracle, the chain ending at its first failure", _eval)
-    p.add_argument("--agent", nargs="+", choices=KINDS, default=["hulc2"],
-                   help="hulc2: affordance + model-based approach + policy (HULC++); hulc: the policy alone; expert: "
-                        "the scripted skills (the ceiling); approach: the model-based approach alone. Several run "
-                        "on the same chains")
+    p.add_argument("--agent", nargs="+", choices=tuple(AGENT_KINDS), default=["hulc2"],
+                   help=kinds_help() + ". Several run on the same chains")
     p.add_argument("--chains", type=int, default=100)
     p.add_argument("--seed", type=int, default=0, help="chooses the chains' layouts and tasks, and the agents' draws")
     p.add_argument("--models", default=FOLDERS.models, help="where the active checkpoints are")

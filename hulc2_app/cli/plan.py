@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.kinds import AGENT_KINDS, agent_factory, kinds_help
 from hulc2_app.cli.common import AddCommand, agent_checkpoints, llm_arguments, llm_config, loop_config, open_env
 from hulc2_app.config import FOLDERS
 
@@ -20,10 +20,8 @@ def _plan(args: argparse.Namespace) -> dict:
     planner = make_planner(args.backend, llm)
     make = None
     if args.execute:
-        from hulc2_app.agent.hulc2 import agent_factory
-
         make = agent_factory(args.agent, *agent_checkpoints(args.agent, args))
-    env = open_env(render=args.execute and args.agent != "expert")
+    env = open_env(render=args.execute and AGENT_KINDS[args.agent].sees)
     try:
         env.reset(scene=seeded_scene(args.seed))
         out: dict = {"seed": args.seed}
@@ -51,7 +49,8 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--seed", type=int, default=0, help="draws the scene (as chains draw theirs)")
     llm_arguments(p)
     p.add_argument("--execute", action="store_true", help="carry the plan out, each subtask judged by the oracle")
-    p.add_argument("--agent", choices=KINDS, default="expert", help="who carries it out (with --execute)")
+    p.add_argument("--agent", choices=tuple(AGENT_KINDS), default="expert",
+                   help="who carries it out (with --execute): " + kinds_help())
     p.add_argument("--models", default=FOLDERS.models, help="where the active checkpoints are")
     p.add_argument("--affordance", help="affordance run (default: the active one in --models)")
     p.add_argument("--policy", help="policy run (default: the active one in --models)")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.hulc2 import agent_factory
+from hulc2_app.agent.kinds import agent_factory, agent_kind
 from hulc2_app.config import SimConfig
 from hulc2_app.evaluate.paraphrases import EvaluationError
 from hulc2_app.planning.closed_loop import LoopConfig, observe, run_plan, seeded_scene
@@ -126,11 +126,11 @@ def run_abstract(cases: list[AbstractCase], kind: str = "expert", affordance: st
         raise EvaluationError(f"the step budget must be a whole number of at least 1, not {max_steps!r}")
     planner = make_planner(backend, llm)
     make = agent_factory(kind, affordance, policy)  # refuses missing checkpoints before any case runs
-    if kind != "expert":
+    if agent_kind(kind).sees:
         import torch
 
         torch.set_num_threads(1)  # as the benchmark: results independent of the number of threads
-    env = PlayTableEnv(SimConfig(render=kind != "expert"))
+    env = PlayTableEnv(SimConfig(render=agent_kind(kind).sees))
     records = []
     started = time.perf_counter()
     try:

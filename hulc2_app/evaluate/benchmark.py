@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.hulc2 import Hulc2Config, agent_factory
-from hulc2_app.agent.protocol import AgentFactory
+from hulc2_app.agent.hulc2 import Hulc2Config
+from hulc2_app.agent.kinds import AgentFactory, agent_factory, agent_kind
 from hulc2_app.agent.recording import AgentRecording
 from hulc2_app.config import SimConfig
 from hulc2_app.evaluate.failures import affordance_miss, diagnose, expert_interaction, release_lands
@@ -56,7 +56,7 @@ class BenchmarkSpec:
     @property
     def renders(self) -> bool:
         """The scripted expert reads the scene, not the images: without a recording it runs on physics alone."""
-        return self.kind != "expert" or self.record is not None
+        return agent_kind(self.kind).sees or self.record is not None
 
 
 class _Runner:
@@ -87,7 +87,7 @@ class _Runner:
             def attempt(task: Task) -> RolloutResult:
                 texts = self.spec.paraphrases.get(task.name) or task.eval[:1]
                 instruction = texts[int(rng.integers(len(texts)))]
-                yardstick = expert_interaction(self.env, task) if self.spec.kind in ("hulc2", "approach") else None
+                yardstick = expert_interaction(self.env, task) if agent_kind(self.spec.kind).points else None
                 result = rollout(self.env, agent, task, instruction, self.spec.max_steps,
                                  on_step=recording.step if recording else None, approach_images=recording is not None,
                                  on_start=(lambda obs: recording.begin(agent, instruction, task, obs)) if recording else None)
@@ -209,7 +209,7 @@ def summarize(spec: BenchmarkSpec, results: list[dict], workers: int, wall_s: fl
     return {
         "agent": spec.kind, "affordance": spec.affordance, "policy": spec.policy, "seed": spec.seed,
         "chains": len(results), "max_steps": spec.max_steps, "workers": workers,
-        "second_look": spec.config.second_look if spec.kind in ("hulc2", "approach") else None,
+        "second_look": spec.config.second_look if agent_kind(spec.kind).points else None,
         "paraphrases": sorted(spec.paraphrases) if spec.paraphrases else "held-out",
         "success_at": {str(k + 1): rate for k, rate in enumerate(rates)}, "average_length": average,
         "tasks": dict(sorted(per_task.items())), "failures": dict(causes.most_common()),

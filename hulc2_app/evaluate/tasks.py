@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from hulc2_app.agent.protocol import AgentFactory
+from hulc2_app.agent.kinds import AgentFactory
 from hulc2_app.evaluate.paraphrases import EvaluationError, check_paraphrases
 from hulc2_app.policy.config import MAX_STEPS, STARTS
 from hulc2_app.sim.env import PlayTableEnv

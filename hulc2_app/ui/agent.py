@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.agent.hulc2 import agent_factory
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS, AgentFactory
+from hulc2_app.agent.kinds import AGENT_KINDS, AgentFactory, agent_factory
 from hulc2_app.agent.recording import AgentRecording
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
@@ -159,9 +158,9 @@ class AgentController:
 
     # ---------------------------------------------------------------- the agent
     def set_kind(self, kind: str) -> None:
-        """Choose the agent (KINDS) and load it in the background."""
-        if kind not in KINDS:
-            raise UserError(f"no agent {kind!r}; choose one of {', '.join(KINDS)}")
+        """Choose the agent (agent/kinds.py AGENT_KINDS) and load it in the background."""
+        if kind not in AGENT_KINDS:
+            raise UserError(f"no agent {kind!r}; choose one of {', '.join(AGENT_KINDS)}")
         self.kind = kind
         self.prepare()
 
@@ -180,7 +179,7 @@ class AgentController:
 
     def checkpoints(self, kind: str | None = None) -> dict[str, Run | None]:
         """The active run of each model kind the agent kind acts with (None: there is none)."""
-        return {what: self.models.active_run(what) for what in CHECKPOINTS[kind or self.kind]}
+        return {what: self.models.active_run(what) for what in AGENT_KINDS[kind or self.kind].checkpoints}
 
     def _key(self, kind: str) -> tuple[tuple, dict[str, Run]]:
         """What a loaded agent is kept by (the kind, its checkpoints and their weights' times) and the runs."""

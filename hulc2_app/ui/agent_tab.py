@@ -17,7 +17,7 @@ import threading
 import numpy as np
 import viser
 
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.kinds import AGENT_KINDS
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
 from hulc2_app.planning.closed_loop import LoopConfig
@@ -153,7 +153,7 @@ class AgentTab:
     def __init__(self, server: viser.ViserServer, controller: AgentController) -> None:
         self.server = server
         self.controller = controller
-        self.kind = server.gui.add_dropdown("Agent", options=KINDS, initial_value=controller.kind)
+        self.kind = server.gui.add_dropdown("Agent", options=tuple(AGENT_KINDS), initial_value=controller.kind)
         self.kind.on_update(lambda event: self._set_kind(event.client))
         self.models = server.gui.add_markdown("")
         self.text = server.gui.add_text("Instruction", initial_value="lift the red block from the table")

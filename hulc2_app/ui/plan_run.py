@@ -15,7 +15,7 @@ import logging
 from bisect import bisect_right
 from dataclasses import dataclass, replace
 
-from hulc2_app.agent.protocol import AgentFactory
+from hulc2_app.agent.kinds import AgentFactory
 from hulc2_app.planning.api import SkillCall, Step, ground
 from hulc2_app.planning.closed_loop import PlanExecution
 from hulc2_app.planning.factory import make_planner
