@@ -11,6 +11,7 @@ from pathlib import Path
 from hulc2_app.agent.kinds import AGENT_KINDS, kinds_help
 from hulc2_app.cli.common import AddCommand, UsageError, agent_checkpoints, llm_arguments, llm_config, loop_config, say
 from hulc2_app.config import FOLDERS
+from hulc2_app.policy.config import MAX_STEPS
 
 MAX_RESULT_BYTES = 200_000_000
 
@@ -119,7 +120,7 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--policy", help="policy run (default: the active one in --models)")
     p.add_argument("--paraphrases", help="JSON object: task name -> list of instructions, one drawn per subtask "
                                          "(default: each task's held-out paraphrase)")
-    p.add_argument("--max-steps", type=int, default=180, help="steps per subtask after the model-based approach")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="steps per subtask after the model-based approach")
     p.add_argument("--workers", type=int, default=1, help="processes, one chain at a time each (same result as 1)")
     p.add_argument("--record", help="folder: each chain written as a recording (opens in the Recordings tab)")
     p.add_argument("--report", help="write the chart and tables to this .html or .md file")

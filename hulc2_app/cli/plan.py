@@ -8,6 +8,7 @@ import argparse
 from hulc2_app.agent.kinds import AGENT_KINDS, agent_factory, kinds_help
 from hulc2_app.cli.common import AddCommand, agent_checkpoints, llm_arguments, llm_config, loop_config, open_env
 from hulc2_app.config import FOLDERS
+from hulc2_app.policy.config import MAX_STEPS
 
 
 def _plan(args: argparse.Namespace) -> dict:
@@ -54,4 +55,4 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--models", default=FOLDERS.models, help="where the active checkpoints are")
     p.add_argument("--affordance", help="affordance run (default: the active one in --models)")
     p.add_argument("--policy", help="policy run (default: the active one in --models)")
-    p.add_argument("--max-steps", type=int, default=180, help="steps per subtask after the model-based approach")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="steps per subtask after the model-based approach")
