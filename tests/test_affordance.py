@@ -86,7 +86,7 @@ def test_train_and_predict_from_the_command_line(recorded, tmp_path):
     report = json.loads(result.stdout)
     assert report["val_samples"] > 0 and report["val_pixel_error"] >= 0
     language = report["language"]
-    assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] >= 0
+    assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] > 0
     unseen = subprocess.run([sys.executable, "-m", "hulc2_app.cli", "evaluate", "affordance", "--checkpoint", str(out),
                              "--recordings", str(folder), "--unseen", "--no-language", "--json"],
                             capture_output=True, text=True, timeout=600)
@@ -218,10 +218,12 @@ def test_validation_leaves_the_model_in_the_mode_it_came_in():
 
     data, embeddings = _toy_data(), {"open the drawer": np.zeros(384, np.float32)}
     model = AffordanceNet(TINY)
+    errors = []
     for mode in (False, True):
         model.train(mode)
-        errors = evaluate(model, data, data.val, embeddings, 1.0, 0.1)
-        assert model.training is mode and errors["val_pixel_error"] >= 0
+        errors.append(evaluate(model, data, data.val, embeddings, 1.0, 0.1))
+        assert model.training is mode
+    assert errors[0] == errors[1], "validation ran in another mode than eval"
     model.eval()
     before = {k: v.clone() for k, v in model.state_dict().items()}
     evaluate(model, data, data.val, embeddings, 1.0, 0.1)

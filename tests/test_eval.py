@@ -45,7 +45,7 @@ def test_learned_agents_give_the_same_table_from_two_workers():
     assert _table(run_benchmark(spec, chains=2, workers=2)) == _table(run_benchmark(spec, chains=2))
 
 
-def test_hulc2_runs_a_chain_end_to_end_recorded_and_says_why_it_failed(tmp_path):
+def test_hulc2_runs_a_chain_end_to_end_recorded_and_says_why_it_failed(tmp_path, physics_env):
     """Two policy steps per subtask cannot finish anything: the chain ends at its first subtask, after the
     unbudgeted approach, with the cause; the recording holds the agent's thoughts as events."""
     spec = BenchmarkSpec("hulc2", seed=11, max_steps=2, record=str(tmp_path / "runs"), **DEMO)
@@ -55,7 +55,13 @@ def test_hulc2_runs_a_chain_end_to_end_recorded_and_says_why_it_failed(tmp_path)
     assert chain["completed"] == 0 and not run["success"] and run["steps"] == 2 and run["approach_steps"] > 0
     assert run["cause"] in ("affordance", "budget", "unreachable") and run["why"]
     assert run["prediction"]["style"] is not None and summary["failures"] == {run["cause"]: 1}
-    assert run["affordance_miss"]["px"] >= 0 and run["affordance_miss"]["kind"] in ("grasp", "press", "release")
+    # the miss is measured against the expert's own interaction from the subtask's start state, and decides the cause
+    physics_env.reset(scene=sample_chains(1, 11)[0].scene)
+    stick = expert_interaction(physics_env, get_task(chain["tasks"][0]))
+    miss = run["affordance_miss"]
+    assert miss["kind"] == stick.kind and miss["px"] == pytest.approx(
+        float(np.linalg.norm(np.asarray(run["prediction"]["pixel"]) - stick.pixel)), abs=1e-6)
+    assert (run["cause"] == "affordance") == (miss["m"] > AFFORDANCE_MISS)
     assert run["instruction"] == get_task(chain["tasks"][0]).eval[0]  # the held-out wording
     with Recording(chain["recording"]) as recording:
         assert len(recording) == run["approach_steps"] + run["steps"] + 1  # and the state it ended in

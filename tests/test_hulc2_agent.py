@@ -125,7 +125,7 @@ def test_approach_waypoints_rise_cross_at_the_safe_height_setting_the_gripper_fi
     assert waypoints[0].max_steps == 0 and waypoints[0].wait > 0  # open in place, before moving
     points = np.array([w.pos for w in waypoints[1:]])
     np.testing.assert_allclose(points, [[0.4, 0.0, 0.08], [0.4, 0.0, SAFE_Z], [0.5, 0.2, SAFE_Z], target])
-    assert all(w.gripper == 1.0 for w in waypoints) and all(w.max_steps == 200 for w in waypoints[1:])
+    assert all(w.gripper == 1.0 for w in waypoints) and all(w.max_steps == Hulc2Config().waypoint_steps for w in waypoints[1:])
     high = approach_waypoints(np.array([0.4, 0.0, 0.30]), target, yaw=1.5, grip=-1.0)
     (opening,) = approach_waypoints(tcp, None, yaw=0.0, grip=1.0, set_gripper_first=True)  # near: only the gripper
     np.testing.assert_allclose(opening.pos, tcp)

@@ -59,7 +59,9 @@ def test_a_training_job_runs_to_the_end_and_its_model_predicts(app, recorded):
     app.recordings.open_recording(recorded[2])
     labelled = sorted(app.recordings.frame_labels())
     view = app.predict_affordance("lift the red block", frame=labelled[0])
-    assert view.label is not None and view.label_error_px is not None and view.label_error_px >= 0
+    label = app.recordings.frame_labels()[labelled[0]]
+    assert view.label is not None and np.array_equal(view.label.static_uv, label.static_uv)
+    assert np.isfinite(view.label_error_px)
     for text, message in (("", "empty"), ("x" * 501, "at most")):
         with pytest.raises(UserError, match=message):
             app.predict_affordance(text)
