@@ -2,12 +2,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import socket  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from helpers.llm import LoopbackLLM  # noqa: E402
 
 from hulc2_app.annotate.store import AnnotationStore  # noqa: E402
 from hulc2_app.config import SimConfig  # noqa: E402
@@ -24,13 +23,6 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "-
          "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 
 
-def free_port() -> int:
-    """A port nothing listens on now, for an app under test."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def browser():
     """Headless Chromium for one test module's pages."""
@@ -42,17 +34,6 @@ def browser():
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
         yield browser
         browser.close()
-
-
-def wait_for(predicate, timeout: float = 30.0, what: str = "condition", interval: float = 0.05):
-    """predicate()'s first truthy value, polled until timeout (then the test fails, naming what)."""
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="session")
@@ -92,3 +73,12 @@ def recorded(render_env, tmp_path_factory):
         for task, start, end in (spans[0], spans[2]):
             store.add(rec.recording_id, start, end, task.train[0], task=task.name, source="auto")
     return folder, store, path, block_start, spans, env
+
+
+@pytest.fixture
+def llm_server():
+    """A loopback OpenAI-compatible server (helpers/llm.py), shut down afterwards."""
+    s = LoopbackLLM()
+    yield s
+    s.http.shutdown()
+    s.http.server_close()

@@ -19,7 +19,8 @@ from http import HTTPStatus
 import msgspec
 import pytest
 import viser
-from conftest import wait_for
+from helpers import free_port, wait_for
+from helpers.browser import served_app
 from viser import _messages
 from websockets.datastructures import Headers
 from websockets.exceptions import InvalidStatus
@@ -27,7 +28,6 @@ from websockets.sync.client import connect
 
 from hulc2_app.cli import main
 from hulc2_app.ui.access import AccessPolicy, carries_query_token, check_request, check_token
-from hulc2_app.ui.app import App, ServeConfig
 
 TOKEN = "test-token-0123456789abcdef"
 PROTOCOL = f"viser-v{viser.__version__}"  # what viser's client asks for
@@ -120,18 +120,11 @@ def test_unusable_tokens_are_refused(token):
 
 
 # ------------------------------------------------------------------ a real app, attacked
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     folder = tmp_path_factory.mktemp("access")
-    app = App(ServeConfig(port=_free_port(), recordings=str(folder), view_meshes="low", token=TOKEN))
-    yield app
-    app.close()
+    with served_app(folder, recordings=str(folder), token=TOKEN) as app:
+        yield app
 
 
 @pytest.fixture(scope="module")
@@ -308,6 +301,6 @@ def test_only_a_port_that_cannot_be_had_is_reported_as_one(tmp_path, capsys):
 
     not_a_folder = tmp_path / "recordings-file"
     not_a_folder.write_text("this is a file, not a recordings folder")
-    assert main(["serve", "--headless", "--port", str(_free_port()), "--recordings", str(not_a_folder)]) == 2
+    assert main(["serve", "--headless", "--port", str(free_port()), "--recordings", str(not_a_folder)]) == 2
     err = capsys.readouterr().err
     assert str(not_a_folder) in err and "--port" not in err and "Traceback" not in err

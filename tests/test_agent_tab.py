@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
-from test_planner_llm import _chat, server  # noqa: F401 - server: the loopback language model
+from helpers import wait_for
+from helpers.llm import chat
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.language import MAX_INSTRUCTION
@@ -341,15 +341,15 @@ def test_the_language_model_backend_is_shown_from_the_environment_without_its_ke
     assert backend_text("offline") == "the built-in planner (no model needed)"
 
 
-def test_the_language_model_backend_plans_on_the_live_scene(app, server, monkeypatch):  # noqa: F811 - the fixture
-    monkeypatch.setenv("HULC2_LLM_BASE_URL", server.url)
+def test_the_language_model_backend_plans_on_the_live_scene(app, llm_server, monkeypatch):
+    monkeypatch.setenv("HULC2_LLM_BASE_URL", llm_server.url)
     monkeypatch.setenv("HULC2_LLM_API_KEY", "sk-very-secret")
     _seeded(app, 1)  # red and green on
-    server.reply = lambda body: _chat("push_button('green')\nopen_drawer()\n" + STOP)
+    llm_server.reply = lambda body: chat("push_button('green')\nopen_drawer()\n" + STOP)
     plan = app.agent.plan("make it dark and open the drawer", "openai")
     assert plan.backend == "openai" and [s.task for s in plan.steps] == ["turn_off_green_light", "open_drawer"]
-    prompt = server.requests[-1][2]["messages"][-1]["content"]
+    prompt = llm_server.requests[-1][2]["messages"][-1]["content"]
     assert "'red_light': 'on', 'green_light': 'on'" in prompt, "the state line is the live scene's"
-    server.reply = lambda body: _chat("import os\n" + STOP)
+    llm_server.reply = lambda body: chat("import os\n" + STOP)
     with pytest.raises(PlanError, match="line 1 of the plan, 'import os'"):
         app.agent.plan("make it dark", "openai")

@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from helpers import wait_for
 
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import MAX_INSTRUCTION

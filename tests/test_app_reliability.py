@@ -8,9 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
-from test_recovery import _flipped
-from test_shown_text import crafted_recording
+from helpers import free_port, wait_for
+from helpers.recordings import crafted_recording, flipped
 
 from hulc2_app.annotate.auto import auto_annotate
 from hulc2_app.annotate.labels import extract_all
@@ -55,7 +54,7 @@ def controller(tmp_path):
 
 
 def test_a_flipped_bit_is_found_on_open_and_marked(controller, second):
-    bad = _flipped(second, controller.recordings_dir, chunk=3, name="bad")
+    bad = flipped(second, controller.recordings_dir, chunk=3, name="bad")
     row = next(r for r in controller.recordings.recordings() if r.summary.path == str(bad))
     assert not row.summary.damaged  # the summary at the end of the file is intact
     with pytest.raises(UserError, match=r"damaged .*after frame 44.*hulc2-app recover"):
@@ -93,7 +92,7 @@ def test_a_slow_simulation_warns_and_the_recording_says_its_real_rate(controller
 def test_a_damaged_file_is_skipped_by_the_batch_commands(recorded, second, tmp_path):
     folder, _, path, *_ = recorded
     shutil.copy(path, tmp_path / path.name)
-    bad = _flipped(second, tmp_path, chunk=5, name="z-bad")  # sorted after the good one
+    bad = flipped(second, tmp_path, chunk=5, name="z-bad")  # sorted after the good one
     store = AnnotationStore(tmp_path / "annotations.sqlite3")
     with Recording(path) as good:
         store.register_recording(good.recording_id, tmp_path / path.name, len(good), good.control_hz)
@@ -111,7 +110,7 @@ def test_a_damaged_file_is_skipped_by_the_batch_commands(recorded, second, tmp_p
 def test_auto_annotation_never_spans_a_dropped_stretch(second, tmp_path):
     from hulc2_app.record.recovery import recover
 
-    recovered = Path(recover(_flipped(second, tmp_path, chunk=2, name="gap")).recovered)
+    recovered = Path(recover(flipped(second, tmp_path, chunk=2, name="gap")).recovered)
     store = AnnotationStore(tmp_path / "annotations.sqlite3")
     auto_annotate(tmp_path, store, fraction=0.05, seed=0, window_range=(2, 140), oversample=40)
     windows = store.windows()

@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
-from test_policy_runs import tiny_policy
+from helpers import free_port, wait_for
+from helpers.browser import served_app, shot
+from helpers.policy_data import tiny_policy
 
 from hulc2_app.record.reader import inspect
 from hulc2_app.sim.rotations import quat_to_mat
@@ -32,17 +33,8 @@ def pixel(camera, point: np.ndarray, box: dict) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    meshes = os.environ.get("HULC2_VIEW_MESHES", "low")  # headless Chromium renders WebGL in software
-    app = App(ServeConfig(port=free_port(), recordings=str(tmp_path_factory.mktemp("ui-recordings")), view_meshes=meshes))
-    yield app
-    app.close()
-
-
-def _shot(page, name: str, tmp_path: Path) -> None:
-    page.screenshot(path=str(tmp_path / f"{name}.png"))
-    target = os.environ.get("HULC2_SCREENSHOTS")
-    if target:
-        page.screenshot(path=str(Path(target) / f"{name}.png"))
+    with served_app(tmp_path_factory.mktemp("ui-recordings")) as app:
+        yield app
 
 
 def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
@@ -74,7 +66,7 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     page.mouse.up()
     wait_for(lambda: app.controller.teleop.goal_pose()[0][0] - goal0[0] > 0.04, what="the gizmo to move the goal")
     wait_for(lambda: app.controller.teleop.tcp_pose()[0][0] - tcp0[0] > 0.03, what="the robot to follow")
-    _shot(page, "teleop", tmp_path)
+    shot(page, "teleop", tmp_path)
 
     page.get_by_role("button", name="Close gripper").click()
     wait_for(lambda: app.controller.teleop.loop.gripper < 0, what="the gripper command")
@@ -110,7 +102,7 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     assert row.recording_id == summary.recording_id and row.text == "close the gripper while moving forward"
     assert 0 <= row.start_frame < row.end_frame < summary.frames and row.source == "human"
     page.get_by_text("Annotation saved").wait_for(timeout=10000)
-    _shot(page, "recordings", tmp_path)
+    shot(page, "recordings", tmp_path)
 
     # Bad input: a notification, no crash, nothing stored.
     instruction.fill("   ")
@@ -200,7 +192,7 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
         drawn = _pixels(plots.nth(index).screenshot()).astype(int)
         assert (np.abs(drawn - stroke).sum(axis=-1) < 60).sum() > 20, f"no {what} curve drawn"
     page.get_by_text("epoch 2:").first.wait_for(timeout=10000)
-    _shot(page, "train", tmp_path)
+    shot(page, "train", tmp_path)
 
     # The new run validates worse than the demo checkpoint: it does not take over until chosen.
     assert app.controller.models.active_run().name == "demo-affordance"
@@ -210,7 +202,7 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     wait_for(lambda: app.affordance.view is not None and app.affordance.view.run.name == "demo-affordance",
              what="a prediction by the demo")
     page.locator("code:visible", has_text="demo-affordance").first.wait_for(timeout=30000)
-    _shot(page, "affordance", tmp_path)
+    shot(page, "affordance", tmp_path)
 
     # Choose the new run in the Train tab; the Affordance tab then predicts with it.
     page.get_by_role("tab", name="Train").click()
@@ -224,8 +216,8 @@ def test_train_from_the_train_tab_then_see_a_heatmap(training_app, browser, tmp_
     view = app.affordance.view
     assert view.prediction.heatmap.shape == (200, 200)
     page.get_by_text("±").first.wait_for(timeout=10000)
-    shot = _pixels(page.locator("img:visible").last.screenshot())
-    assert shot.std() > 10, "the heatmap image is blank"
+    picture = _pixels(page.locator("img:visible").last.screenshot())
+    assert picture.std() > 10, "the heatmap image is blank"
     page.close()
 
 
@@ -261,7 +253,7 @@ def test_the_train_tab_shows_the_policy_form_and_chooses_the_agents_policy(train
     assert json.loads(active.read_text()) == {"affordance": "demo-affordance", "policy": "tiny-policy"}
     assert models.active_run("policy").name == "tiny-policy"
     page.locator("tr", has_text="tiny-policy").locator("strong", has_text="active").wait_for(timeout=10000)
-    _shot(page, "train-policy", tmp_path)
+    shot(page, "train-policy", tmp_path)
 
     _choose(page, "Model", "affordance")
     page.get_by_role("combobox", name="Image size").wait_for(timeout=10000)

@@ -3,21 +3,18 @@ HULC++ agent with the demo checkpoints: its phase, the heatmap on the static cam
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
+from helpers import wait_for
+from helpers.browser import served_app
 from PIL import Image
-from test_browser import _shot
 
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.ui.agent_tab import overlay
-from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.images import heat_overlay
 
 DEMOS = Path(__file__).parents[1] / "models"
@@ -26,14 +23,10 @@ TASK = get_task("lift_red_block_table")
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("ui-agent")
-    for name in ("demo-affordance", "demo-gripper-encoder", "demo-policy"):
-        shutil.copytree(DEMOS / name, folder / "models" / name)
-    app = App(ServeConfig(port=free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
-                          view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
-    app.controller.agent.max_steps = 8  # the approach, then a few policy steps: the test is about the tab
-    yield app
-    app.close()
+    demos = ("demo-affordance", "demo-gripper-encoder", "demo-policy")
+    with served_app(tmp_path_factory.mktemp("ui-agent"), demos) as app:
+        app.controller.agent.max_steps = 8  # the approach, then a few policy steps: the test is about the tab
+        yield app
 
 
 def _pixels(png: bytes) -> np.ndarray:
@@ -78,5 +71,5 @@ def test_type_an_instruction_run_it_and_watch_the_agent(app, browser, tmp_path):
     assert heated.sum() > 20 and heated[v - 1:v + 2, u - 1:u + 2].all(), "the heatmap is drawn around its argmax"
     shot = _pixels(page.locator("img:visible").last.screenshot())[:200, :200]
     assert np.abs(shot - expected).mean() < 12, "the browser shows the drawn image"
-    _shot(page, "agent", tmp_path)
+    shot(page, "agent", tmp_path)
     page.close()

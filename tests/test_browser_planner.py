@@ -4,23 +4,17 @@ per subtask get its verdict until the plan is done."""
 
 from __future__ import annotations
 
-import os
-
 import pytest
-from conftest import free_port, wait_for
-from test_browser import _shot
+from helpers import wait_for
+from helpers.browser import served_app, shot
 
 from hulc2_app.planning.closed_loop import observe, seeded_scene
-from hulc2_app.ui.app import App, ServeConfig
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("ui-planner")
-    app = App(ServeConfig(port=free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
-                          view_meshes=os.environ.get("HULC2_VIEW_MESHES", "low")))
-    yield app
-    app.close()
+    with served_app(tmp_path_factory.mktemp("ui-planner")) as app:
+        yield app
 
 
 def _field(page, label: str, tag: str):
@@ -64,5 +58,5 @@ def test_plan_an_abstract_instruction_edit_nothing_and_run_it(app, browser, tmp_
     assert page.get_by_text("success", exact=True).count() >= 2  # each row's verdict
     assert not any(loop.call(observe).lights.values())
     assert loop.source_name == "teleop"
-    _shot(page, "agent-plan", tmp_path)
+    shot(page, "agent-plan", tmp_path)
     page.close()

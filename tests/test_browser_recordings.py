@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
+from helpers import free_port, wait_for
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS

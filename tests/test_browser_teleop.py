@@ -7,20 +7,20 @@ from __future__ import annotations
 
 import base64
 import re
-import shutil
 import threading
 from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
+from helpers import free_port, wait_for
+from helpers.browser import served_app
 
 from hulc2_app.cli import main
 from hulc2_app.sim.rotations import quat_to_mat, yaw_of
 from hulc2_app.sim.scene import GROUP_FULL_MESH, GROUP_LOW_POLY, GROUP_SHARED
 from hulc2_app.ui.affordance_tab import ENLARGE, compared
-from hulc2_app.ui.app import App, ServeConfig
+from hulc2_app.ui.app import App
 from hulc2_app.ui.teleop import NUDGE_STEPS
 from hulc2_app.ui.teleop_tab import MISSED_GIZMO_HINT
 
@@ -29,16 +29,12 @@ ROOT = Path(__file__).parents[1]
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("ui-teleop")
-    shutil.copytree(ROOT / "models" / "demo-affordance", folder / "models" / "demo-affordance")
-    app = App(ServeConfig(port=free_port(), recordings=str(folder / "recordings"), models=str(folder / "models"),
-                          view_meshes="low"))
-    # The model and the sentence encoder load while the teleop tests run.
-    warm = threading.Thread(target=app.controller.predict_affordance, args=("lift the red block",), daemon=True)
-    warm.start()
-    yield app
-    warm.join()
-    app.close()
+    with served_app(tmp_path_factory.mktemp("ui-teleop"), ("demo-affordance",)) as app:
+        # The model and the sentence encoder load while the teleop tests run.
+        warm = threading.Thread(target=app.controller.predict_affordance, args=("lift the red block",), daemon=True)
+        warm.start()
+        yield app
+        warm.join()
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port
-from test_browser import _shot
+from helpers import free_port
+from helpers.browser import shot
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
@@ -124,7 +124,7 @@ def test_auto_annotate_and_extract_labels_from_the_train_tab(data_app, page, tmp
     for task, count in zip(tasks, counts, strict=True):
         row = page.locator("tr", has_text=str(task))
         row.locator("td", has_text=str(count)).first.wait_for(timeout=10000)
-    _shot(page, "train-data", tmp_path)
+    shot(page, "train-data", tmp_path)
 
     # a window saved by another process (another store object on the same file) shows within a few seconds
     other = AnnotationStore(FOLDERS.database_path(app.config.recordings))
@@ -154,4 +154,4 @@ def test_the_runs_table_shows_figures_side_by_side_and_why_a_run_is_active(data_
     models.set_active_run("worse-affordance")  # as `hulc2-app` or another app would: the table follows models/
     worse.get_by_text("active (chosen)").wait_for(timeout=10000)
     assert demo.get_by_text("active").count() == 0
-    _shot(page, "train-runs", tmp_path)
+    shot(page, "train-runs", tmp_path)

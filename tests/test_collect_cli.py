@@ -7,7 +7,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from conftest import wait_for
+from helpers import wait_for
 
 from hulc2_app.record.reader import inspect
 from hulc2_app.record.recovery import recover

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import viser
-from conftest import free_port, wait_for
+from helpers import free_port, wait_for
 
 from hulc2_app.agent.kinds import AGENT_KINDS
 from hulc2_app.planning import llm as llm_planner

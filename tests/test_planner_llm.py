@@ -1,14 +1,12 @@
-"""The OpenAI-compatible backend against a loopback server in the test that speaks the protocol."""
+"""The OpenAI-compatible backend against a loopback llm_server in the test that speaks the protocol."""
 
 from __future__ import annotations
 
 import json
-import threading
 import time
-from collections.abc import Callable, Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
+from helpers.llm import LoopbackLLM, chat
 
 from hulc2_app.planning.api import STOP
 from hulc2_app.planning.closed_loop import seeded_scene
@@ -20,114 +18,67 @@ from hulc2_app.tasks.symbolic import symbolic_from_layout
 KEY = "sk-test-secret-0123456789"
 PLAN = "open_drawer()\npick_and_place('red_block', 'drawer')\nclose_drawer()\n"
 
-# reply(handler, request body) -> (status, body bytes); None: say nothing (the client times out)
-Reply = Callable[[dict], tuple[int, bytes] | None]
-
-
-class _Server:
-    def __init__(self) -> None:
-        self.reply: Reply = lambda body: (200, b"{}")
-        self.requests: list[tuple[str, dict, dict]] = []  # path, headers, body
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 - http.server's name
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                server.requests.append((self.path, dict(self.headers), body))
-                answer = server.reply(body)
-                if answer is None:
-                    time.sleep(1.0)
-                    return
-                status, data = answer
-                self.send_response(status)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-            def log_message(self, *args) -> None:
-                pass
-
-        self.http = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.http.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self.http.server_address[1]}/v1"
-        threading.Thread(target=self.http.serve_forever, daemon=True).start()
-
-
-@pytest.fixture
-def server() -> Iterator[_Server]:
-    s = _Server()
-    yield s
-    s.http.shutdown()
-    s.http.server_close()
-
-
-def _config(server: _Server, **kw) -> LLMConfig:
-    return LLMConfig(base_url=server.url, model="tiny", api_key=KEY, timeout_s=0.3, retries=2, backoff_s=0.01, **kw)
-
-
-def _chat(text: str, finish: str = "stop") -> tuple[int, bytes]:
-    return 200, json.dumps({"choices": [{"message": {"role": "assistant", "content": text},
-                                         "finish_reason": finish}]}).encode()
+def _config(llm_server: LoopbackLLM, **kw) -> LLMConfig:
+    return LLMConfig(base_url=llm_server.url, model="tiny", api_key=KEY, timeout_s=0.3, retries=2, backoff_s=0.01, **kw)
 
 
 STATE = symbolic_from_layout(seeded_scene(1))  # drawer closed, the red block on the table
 
 
-def test_a_plan_from_the_chat_endpoint(server):
-    server.reply = lambda body: _chat(PLAN + STOP)
-    plan = LLMPlanner(_config(server)).plan("put the red block in the drawer", STATE)
+def test_a_plan_from_the_chat_endpoint(llm_server):
+    llm_server.reply = lambda body: chat(PLAN + STOP)
+    plan = LLMPlanner(_config(llm_server)).plan("put the red block in the drawer", STATE)
     assert [s.task for s in plan.steps] == ["open_drawer", "lift_red_block_table", "place_in_drawer", "close_drawer"]
-    path, headers, body = server.requests[0]
+    path, headers, body = llm_server.requests[0]
     assert path == "/v1/chat/completions" and headers["Authorization"] == f"Bearer {KEY}"
     assert body["temperature"] == 0 and body["stop"] == [STOP] and body["model"] == "tiny"
     assert body["messages"][-1]["content"].endswith(f"{state_line(STATE)}\n# put the red block in the drawer.\n")
     assert KEY not in json.dumps(plan.to_dict())
 
 
-def test_the_completions_endpoint(server):
-    server.reply = lambda body: (200, json.dumps({"choices": [{"text": PLAN, "finish_reason": "stop"}]}).encode())
-    plan = LLMPlanner(_config(server, endpoint="completions")).plan("put the red block in the drawer", STATE)
+def test_the_completions_endpoint(llm_server):
+    llm_server.reply = lambda body: (200, json.dumps({"choices": [{"text": PLAN, "finish_reason": "stop"}]}).encode())
+    plan = LLMPlanner(_config(llm_server, endpoint="completions")).plan("put the red block in the drawer", STATE)
     assert len(plan.steps) == 4
-    path, _, body = server.requests[0]
+    path, _, body = llm_server.requests[0]
     assert path == "/v1/completions" and body["prompt"].startswith("# Robot plans")
 
 
-def test_a_malformed_answer_is_a_clear_message_without_retries(server):
-    server.reply = lambda body: (200, b"<html>not an API</html>")
+def test_a_malformed_answer_is_a_clear_message_without_retries(llm_server):
+    llm_server.reply = lambda body: (200, b"<html>not an API</html>")
     with pytest.raises(LLMError, match="not an OpenAI-style chat completion.*<html>") as caught:
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
-    assert len(server.requests) == 1 and KEY not in str(caught.value)
-    server.reply = lambda body: _chat("import os\nos.system('ls')")
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
+    assert len(llm_server.requests) == 1 and KEY not in str(caught.value)
+    llm_server.reply = lambda body: chat("import os\nos.system('ls')")
     with pytest.raises(PlanParseError, match="line 1 of the plan, 'import os'"):
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
-    server.reply = lambda body: _chat("open_drawer()\n" * 5, finish="length")
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
+    llm_server.reply = lambda body: chat("open_drawer()\n" * 5, finish="length")
     with pytest.raises(PlanParseError, match="cut off"):
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
 
 
-def test_a_timeout_is_retried_then_reported(server):
-    server.reply = lambda body: None
+def test_a_timeout_is_retried_then_reported(llm_server):
+    llm_server.reply = lambda body: None
     started = time.perf_counter()
     with pytest.raises(LLMError, match=r"did not answer after 3 tries \(no answer within 0.3 s\)") as caught:
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
-    assert len(server.requests) == 3 and time.perf_counter() - started < 5
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
+    assert len(llm_server.requests) == 3 and time.perf_counter() - started < 5
     assert KEY not in str(caught.value)
 
 
-def test_server_errors_are_retried_and_refusals_are_not(server):
-    server.reply = lambda body: (500, f"internal error, key {KEY}".encode())
+def test_server_errors_are_retried_and_refusals_are_not(llm_server):
+    llm_server.reply = lambda body: (500, f"internal error, key {KEY}".encode())
     with pytest.raises(LLMError, match="after 3 tries.*HTTP 500") as caught:
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
-    assert len(server.requests) == 3 and KEY not in str(caught.value)
-    answers = iter([(503, b"busy"), _chat(PLAN)])
-    server.reply = lambda body: next(answers)
-    assert len(LLMPlanner(_config(server)).plan("tidy up", STATE).steps) == 4  # the second try answered
-    server.requests.clear()
-    server.reply = lambda body: (401, f"bad key {KEY}".encode())
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
+    assert len(llm_server.requests) == 3 and KEY not in str(caught.value)
+    answers = iter([(503, b"busy"), chat(PLAN)])
+    llm_server.reply = lambda body: next(answers)
+    assert len(LLMPlanner(_config(llm_server)).plan("tidy up", STATE).steps) == 4  # the second try answered
+    llm_server.requests.clear()
+    llm_server.reply = lambda body: (401, f"bad key {KEY}".encode())
     with pytest.raises(LLMError, match="refused the request.*HTTP 401") as caught:
-        LLMPlanner(_config(server)).plan("tidy up", STATE)
-    assert len(server.requests) == 1 and KEY not in str(caught.value)
+        LLMPlanner(_config(llm_server)).plan("tidy up", STATE)
+    assert len(llm_server.requests) == 1 and KEY not in str(caught.value)
 
 
 def test_the_config_comes_from_the_environment_and_never_shows_the_key():

@@ -8,56 +8,21 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from helpers.policy_data import LENGTH, TINY_POLICY, embeddings, synthetic_play
 
 from hulc2_app.affordance.runs import CheckpointError
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.checkpoint import FORMAT_VERSION, load_policy
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
-from hulc2_app.policy.data import PolicyData, Split
 from hulc2_app.policy.model import PolicyModel, logistic_mixture_nll
 from hulc2_app.policy.train import train
 from hulc2_app.policy.windows import GOAL_IMAGE, frame_rows, gather, goal_windows, language_windows
 from hulc2_app.training.events import parse_event
 from hulc2_app.training.settings import ConfigError
 
-LENGTH = 24  # frames of a synthetic episode
-TINY = {"part_dim": 16, "part_hidden": 32, "d_model": 32, "heads": 4, "layers": 1, "feedforward": 64,
-        "categoricals": 8, "classes": 8, "proposal_hidden": 64, "goal_hidden": 64, "decoder_hidden": 64,
-        "decoder_layers": 1, "mixtures": 3, "action_mode": "mode"}
-TEXTS = ("slide it to the right", "slide it to the left")
-
 
 def _move(position: float, action: np.ndarray) -> float:
     return position + 0.05 * float(action[0])
-
-
-def synthetic_play(episodes: int = 40, seed: int = 0) -> PolicyData:
-    """Episodes from the same start frames: "right" moves +x with the gripper open, "left" -x with it closed. A
-    frame shows the position, the time and two noise inputs, so the first frames cannot tell the two apart."""
-    rng = np.random.default_rng(seed)
-    inputs, actions = [], []
-    for e in range(episodes):
-        sign = 1.0 if e % 2 == 0 else -1.0
-        action = np.zeros((LENGTH, 7), np.float32)
-        action[:, 0], action[:, 6] = 0.6 * sign, sign
-        position = np.concatenate([[0.0], np.cumsum(0.05 * action[:-1, 0])])
-        inputs.append(np.stack([position, np.arange(LENGTH) / LENGTH, *rng.normal(size=(2, LENGTH))], 1))
-        actions.append(action)
-    first = np.arange(episodes) * LENGTH
-
-    def split(rows: np.ndarray) -> Split:
-        return Split(np.stack([first[rows], first[rows] + LENGTH], 1), first[rows], first[rows] + LENGTH - 1,
-                     (rows % 2)[:, None], np.ones(len(rows), np.int64), ("slide",) * len(rows))
-
-    every = np.arange(episodes)
-    return PolicyData(np.concatenate(inputs).astype(np.float32), np.concatenate(actions), (("toy", 4),), ("toy",),
-                      np.array([0, episodes * LENGTH]), TEXTS, split(every[:episodes * 3 // 4]),
-                      split(every[episodes * 3 // 4:]))
-
-
-def _embeddings() -> np.ndarray:
-    vectors = np.random.default_rng(1).normal(size=(len(TEXTS), 384)).astype(np.float32)
-    return vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
 
 
 def follows(act, embeddings: np.ndarray, steps: int = 20) -> float:
@@ -79,25 +44,25 @@ def trained(tmp_path_factory):
     log = io.StringIO()
     config = PolicyTrainConfig(epochs=4, language_batch=16, goal_batch=16, window_min=8, window_max=16, lr=1e-3,
                                eval_every_steps=60, val_windows=64)
-    best = train(synthetic_play(), _embeddings(), out, PolicyConfig(**TINY), config, log=log)
+    best = train(synthetic_play(), embeddings(), out, PolicyConfig(**TINY_POLICY), config, log=log)
     return out, best, log.getvalue()
 
 
 def test_the_policy_learns_what_only_the_instruction_says_and_a_constant_policy_cannot(trained):
     out, best, _ = trained
     model, _ = load_policy(out)
-    embeddings = _embeddings()
+    vectors = embeddings()
 
     def policy(inputs, text):
         if model.steps == 0 or policy.text != text:
             model.reset(seed=0)
-            policy.goal, policy.text = model.encode_language(embeddings[text]), text
+            policy.goal, policy.text = model.encode_language(vectors[text]), text
         return model.step(inputs, policy.goal)
 
     policy.text = None
-    assert follows(policy, embeddings) >= 0.95
+    assert follows(policy, vectors) >= 0.95
     constant = synthetic_play().actions.mean(0)  # the best any policy deaf to the words can do on average
-    assert follows(lambda inputs, text: constant, embeddings) <= 0.5
+    assert follows(lambda inputs, text: constant, vectors) <= 0.5
     assert best["val_gripper_accuracy"] >= 0.95 and best["val_arm_error"] < 0.1
 
 
@@ -166,9 +131,9 @@ def test_the_logistic_mixture_prefers_the_recorded_action():
 
 
 def test_acting_replans_every_few_steps_and_carries_the_decoder_state():
-    model = PolicyModel(PolicyConfig(**TINY, replan_every=5, input_parts=(("toy", 4),))).eval()
+    model = PolicyModel(PolicyConfig(**TINY_POLICY, replan_every=5, input_parts=(("toy", 4),))).eval()
     model.reset(seed=1)
-    goal = model.encode_language(_embeddings()[0])
+    goal = model.encode_language(embeddings()[0])
     actions = np.array([model.step(np.zeros(4, np.float32), goal) for _ in range(12)])
     assert model.steps == 12 and model.replans == 3
     assert actions.shape == (12, 7) and np.all(np.abs(actions) <= 1) and set(actions[:, 6]) <= {-1.0, 1.0}
@@ -185,7 +150,7 @@ def test_a_checkpoint_acts_the_same_after_reloading(trained, tmp_path):
         again, _ = load_policy(out, action_mode=mode)
         for m in (model, again):
             m.reset(seed=7)
-        goal = model.encode_language(_embeddings()[1])
+        goal = model.encode_language(embeddings()[1])
         frames = np.random.default_rng(0).normal(size=(10, 4)).astype(np.float32)
         first = [model.step(f, goal) for f in frames]
         runs.append(first)
@@ -211,7 +176,7 @@ def _copy_run(out, tmp_path, name):
     (lambda f: (f / "model.pt").write_bytes((f / "model.pt").read_bytes()[:500]), "damaged, truncated"),
     (lambda f: (f / "model.pt").write_bytes(pickle.dumps(print)), "damaged|may contain code"),
     (lambda f: (f / "config.json").write_text(json.dumps({**json.loads((f / "config.json").read_text()),
-                                                          "model": {**TINY, "decoder_hidden": 32,
+                                                          "model": {**TINY_POLICY, "decoder_hidden": 32,
                                                                     "input_parts": [["toy", 4]]}})), "does not match"),
     (lambda f: (f / "config.json").write_text(json.dumps({**json.loads((f / "config.json").read_text()),
                                                           "model": {"width": 3}})), "cannot build"),

@@ -2,7 +2,6 @@
 active per kind in models/active.json (choosing one keeps the other's), an unusable policy listed but refused,
 and the active policy falling back to the newest usable one."""
 
-import io
 import json
 import os
 import re
@@ -10,25 +9,15 @@ import shutil
 from pathlib import Path
 
 import pytest
-from test_policy_model import TINY, _embeddings, synthetic_play
+from helpers.policy_data import tiny_policy
 
 from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, set_active
 from hulc2_app.annotate.store import AnnotationStore
-from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig
 from hulc2_app.policy.runs import active_policy, list_policies, set_active_policy
-from hulc2_app.policy.train import train
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 
 DEMOS = Path(__file__).parents[1] / "models"
-
-
-def tiny_policy(out: Path) -> Path:
-    """A tiny policy trained for one epoch on synthetic play (about a second): a real run folder."""
-    config = PolicyTrainConfig(epochs=1, language_batch=8, goal_batch=8, window_min=8, window_max=16,
-                               val_windows=16)
-    train(synthetic_play(8), _embeddings(), out, PolicyConfig(**TINY), config, log=io.StringIO())
-    return out
 
 
 @pytest.fixture(scope="module")

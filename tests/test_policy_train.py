@@ -5,12 +5,12 @@ import io
 import json
 import os
 import shutil
-import socket
 
 import numpy as np
 import pytest
 import torch
-from test_policy_model import TINY, _embeddings, synthetic_play
+from helpers import free_port
+from helpers.policy_data import TINY_POLICY, embeddings, synthetic_play
 
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
@@ -80,7 +80,7 @@ def state_run(folder, language, tmp_path_factory):
     recordings, val = folder
     out = tmp_path_factory.mktemp("runs") / "state"
     log = io.StringIO()
-    best = train_policy(recordings, out, PolicyConfig(obs="state", **TINY), _train_config(val), log=log,
+    best = train_policy(recordings, out, PolicyConfig(obs="state", **TINY_POLICY), _train_config(val), log=log,
                         language=language)
     return out, best, log.getvalue()
 
@@ -137,7 +137,7 @@ def test_a_vision_policy_trains_on_feature_arrays_and_acts_through_a_live_encode
     for camera in CAMERAS:
         build_features(cache, KEY, downsample, camera=camera)
     out = tmp_path / "vision"
-    config = PolicyConfig(obs="vision", proprio=1, **TINY)
+    config = PolicyConfig(obs="vision", proprio=1, **TINY_POLICY)
     train_policy(recordings, out, config, _train_config(val), log=io.StringIO(),
                  features=StoredFeatures(dict.fromkeys(CAMERAS, KEY)), language=language)
     saved = json.loads((out / "config.json").read_text())
@@ -162,10 +162,10 @@ def test_a_vision_policy_trains_on_feature_arrays_and_acts_through_a_live_encode
 ])
 def test_bad_input_is_refused_with_what_to_do_and_nothing_written(folder, tmp_path, language, what, message):
     recordings, val = folder
-    config = PolicyConfig(obs="state", **TINY)
+    config = PolicyConfig(obs="state", **TINY_POLICY)
     features = None
     if what == "features":
-        config, features = PolicyConfig(obs="vision", **TINY), StoredFeatures(dict.fromkeys(CAMERAS, "never-built"))
+        config, features = PolicyConfig(obs="vision", **TINY_POLICY), StoredFeatures(dict.fromkeys(CAMERAS, "never-built"))
     elif what == "annotations":
         recordings = tmp_path / "bare"
         recordings.mkdir()
@@ -176,12 +176,6 @@ def test_bad_input_is_refused_with_what_to_do_and_nothing_written(folder, tmp_pa
         train_policy(recordings, tmp_path / "run", config, _train_config(val), log=io.StringIO(), features=features,
                      language=language)
     assert not (tmp_path / "run").exists()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _ddp_rank(rank: int, port: int, folder) -> None:
@@ -200,19 +194,19 @@ def _ddp_rank(rank: int, port: int, folder) -> None:
 
     training.PolicyModel = Watched
     with training_runtime("cpu") as runtime, open(folder / f"log{rank}", "w") as log:
-        training.train(synthetic_play(), _embeddings(), folder / "run", PolicyConfig(**TINY),
+        training.train(synthetic_play(), embeddings(), folder / "run", PolicyConfig(**TINY_POLICY),
                        PolicyTrainConfig(epochs=1, language_batch=8, goal_batch=8, window_min=8, window_max=16,
                                          val_windows=16), log=log, runtime=runtime)
     torch.save(built[0].state_dict(), folder / f"rank{rank}.pt")
 
 
 def test_two_ddp_processes_train_on_their_halves_and_end_with_the_same_weights(tmp_path):
-    torch.multiprocessing.spawn(_ddp_rank, args=(_free_port(), tmp_path), nprocs=2, join=True)
+    torch.multiprocessing.spawn(_ddp_rank, args=(free_port(), tmp_path), nprocs=2, join=True)
     first, second = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
     for name in first:
         torch.testing.assert_close(first[name], second[name], rtol=0, atol=0, msg=name)
     torch.manual_seed(0)
-    untrained = PolicyModel(PolicyConfig(**TINY, input_parts=(("toy", 4),))).state_dict()
+    untrained = PolicyModel(PolicyConfig(**TINY_POLICY, input_parts=(("toy", 4),))).state_dict()
     assert not torch.equal(untrained["decoder.arm.weight"], first["decoder.arm.weight"]), "it trained"
     events = [parse_event(line) for line in (tmp_path / "log0").read_text().splitlines()]
     assert [e["event"] for e in events].count("step") == 90 and (tmp_path / "run" / "model.pt").is_file()

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.recordings import chunk_offsets, flipped
 
 from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording, inspect
@@ -37,26 +38,6 @@ def _unfinished(finished: Path, folder: Path, name: str, keep: float = 0.8) -> P
     data = finished.read_bytes()
     path = folder / f"{name}{schemas.PART_SUFFIX}"
     path.write_bytes(data[: int(len(data) * keep)])
-    return path
-
-
-def _chunk_offsets(data: bytes) -> list[int]:
-    offsets, pos = [], 8
-    while pos < len(data) and data[pos] != 0x0F:
-        if data[pos] == 0x06:
-            offsets.append(pos)
-        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
-    return offsets
-
-
-def _flipped(finished: Path, folder: Path, chunk: int, name: str = "flipped") -> Path:
-    """32 bytes flipped in the middle of one chunk's compressed data."""
-    data = bytearray(finished.read_bytes())
-    offsets = _chunk_offsets(bytes(data))
-    middle = (offsets[chunk] + offsets[chunk + 1]) // 2
-    data[middle:middle + 32] = bytes(b ^ 0xFF for b in data[middle:middle + 32])
-    path = folder / f"{name}{schemas.FINAL_SUFFIX}"
-    path.write_bytes(bytes(data))
     return path
 
 
@@ -104,7 +85,7 @@ def test_a_live_recording_is_never_touched(render_env, tmp_path):
 
 
 def test_a_flipped_chunk_loses_only_its_own_second(finished, tmp_path):
-    bad = _flipped(finished, tmp_path, chunk=4)
+    bad = flipped(finished, tmp_path, chunk=4)
     original = bad.read_bytes()
     summary = inspect(bad, verify=True)
     assert summary.damaged and "after frame 59" in summary.problem
@@ -131,7 +112,7 @@ def test_a_flipped_chunk_loses_only_its_own_second(finished, tmp_path):
 
 def test_the_first_chunk_lost_keeps_the_rest(finished, tmp_path):
     """The first chunk holds the channel definitions; later chunks are still named and kept."""
-    result = recover(_flipped(finished, tmp_path, chunk=0))
+    result = recover(flipped(finished, tmp_path, chunk=0))
     assert result.lost == [(0, 15)] and result.frames == FRAMES - 15
     with Recording(result.recovered) as rec:
         assert rec.frame(0)["rgb_static"].shape == (200, 200, 3)
@@ -236,7 +217,7 @@ def _unreadable_files(finished, tmp_path, capsys, main, AnnotationStore):
 
 def _damages(data: bytes) -> dict[str, bytes]:
     """Two dozen ways a recording can be damaged: cut, flipped, zeroed, overwritten, foreign."""
-    chunks = _chunk_offsets(data)
+    chunks = chunk_offsets(data)
     n = len(data)
     rng = np.random.default_rng(0)
     out = {f"cut at {f:.2f}": data[: int(n * f)] for f in (0.001, 0.01, 0.2, 0.5, 0.77, 0.99, 0.9999)}

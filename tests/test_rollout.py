@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from helpers import wait_for
 
 from hulc2_app.tasks.catalog import CATALOG, get_task
 from hulc2_app.tasks.chains import choose_task, run_chain, sample_chains

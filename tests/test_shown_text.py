@@ -12,8 +12,8 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from conftest import free_port
-from mcap.writer import Writer
+from helpers import free_port
+from helpers.recordings import crafted_recording
 from PIL import Image
 from viser._gui_handles import _parse_markdown
 
@@ -21,9 +21,7 @@ from hulc2_app.affordance.predict import Prediction
 from hulc2_app.annotate.store import Window
 from hulc2_app.planning.api import Step
 from hulc2_app.planning.plan import Plan
-from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording
-from hulc2_app.record.recorder import Recorder
 from hulc2_app.training.run_folder import Run
 from hulc2_app.ui.affordance_tab import result_text
 from hulc2_app.ui.agent_tab import chain_table, models_text, plan_steps_table, plan_table, status_text
@@ -69,30 +67,6 @@ def assert_one_table(markdown: str) -> None:
     rows = [line for line in markdown.splitlines() if line.startswith("|")]
     cells = {len(re.findall(r"(?<!\\)\|", row)) for row in rows}
     assert rows and len(cells) == 1, markdown
-
-
-def crafted_recording(folder: Path, name: str, env, frames: int = 3, events: tuple[bytes, ...] = (),
-                      drop: tuple[str, ...] = (), **metadata: str) -> Path:
-    """A recording written by the app's recorder as a file edited or made elsewhere could be: `metadata` put over
-    the hulc2_app metadata the recorder writes, `events` as raw /events messages, no messages on the `drop` topics."""
-    add_metadata, add = Writer.add_metadata, Recorder._add
-
-    def edited_metadata(writer, key: str, data: dict) -> None:
-        add_metadata(writer, key, {**data, **metadata} if key == schemas.METADATA_NAME else data)
-
-    def kept(recorder, topic: str, log_time: int, data: bytes) -> None:
-        if topic not in drop:
-            add(recorder, topic, log_time, data)
-
-    obs = {**env.reset(), "rgb_static": np.zeros((200, 200, 3), np.uint8), "rgb_gripper": np.zeros((84, 84, 3), np.uint8)}
-    with mock.patch.object(Writer, "add_metadata", edited_metadata), mock.patch.object(Recorder, "_add", kept):
-        recorder = Recorder(folder, source="scripted", scene_hash=env.scene_hash, control_hz=15.0,
-                            calibrations=env.camera_calibrations(), name=name)
-        for _ in range(frames):
-            recorder.write(obs, np.zeros(7), np.zeros(7), env.camera_calibrations(), env.tcp_pose())
-        for data in events:
-            add(recorder, schemas.EVENTS, recorder.start_ns, data)
-        return recorder.close()
 
 
 # ---------------------------------------------------------------- the builders
