@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import wait_for
-from helpers.browser import served_app
+from helpers.browser import served_app, shot
 from PIL import Image
 
 from hulc2_app.tasks.catalog import get_task
@@ -54,6 +54,10 @@ def test_type_an_instruction_run_it_and_watch_the_agent(app, browser, tmp_path):
     page.get_by_text("phase policy").first.wait_for(timeout=60000)  # the first run loads the models
     page.get_by_text("approach steps (outside the budget)").first.wait_for(timeout=10000)
     page.get_by_text("px from the TCP").first.wait_for(timeout=10000)
+    # the live status sits where the eye is during a run: above the Chain and Plan folders, in view
+    status_box = page.get_by_text("phase policy").first.bounding_box()
+    chain_box = page.get_by_text("Chain seed").first.bounding_box()
+    assert status_box["y"] < chain_box["y"] and status_box["y"] + status_box["height"] < 1000, (status_box, chain_box)
     page.get_by_text("not done within the budget of 8 steps").or_(page.get_by_text("success: the oracle saw")).first \
         .wait_for(timeout=30000)
     status = app.controller.agent.status()
@@ -69,7 +73,7 @@ def test_type_an_instruction_run_it_and_watch_the_agent(app, browser, tmp_path):
     heated = np.any(heat_overlay(tab.frame, prediction.heatmap) != tab.frame, axis=-1)
     u, v = prediction.pixel.astype(int)
     assert heated.sum() > 20 and heated[v - 1:v + 2, u - 1:u + 2].all(), "the heatmap is drawn around its argmax"
-    shot = _pixels(page.locator("img:visible").last.screenshot())[:200, :200]
-    assert np.abs(shot - expected).mean() < 12, "the browser shows the drawn image"
+    shown = _pixels(page.locator("img:visible").last.screenshot())[:200, :200]
+    assert np.abs(shown - expected).mean() < 12, "the browser shows the drawn image"
     shot(page, "agent", tmp_path)
     page.close()

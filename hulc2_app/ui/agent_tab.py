@@ -168,6 +168,11 @@ class AgentTab:
         run.on_click(lambda event: self._run(event.client))
         stop = server.gui.add_button("Stop", color="red")
         stop.on_click(lambda event: self.controller.stop())
+        # what a run shows, right under its buttons: where the eye is while the agent acts
+        self.status = server.gui.add_markdown("")
+        self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
+        self.chain = server.gui.add_markdown("")
+        self.plan = server.gui.add_markdown("")
         with server.gui.add_folder("Chain"):
             self.seed = server.gui.add_number("Chain seed", initial_value=0, step=1)
             chain = server.gui.add_button("Run a chain")
@@ -186,10 +191,6 @@ class AgentTab:
             self.loop_fields = {item: add_form_field(server, item) for item in form_items(LoopConfig)}
             run_plan = server.gui.add_button("Run plan", color="green")
             run_plan.on_click(lambda event: self._later(self._run_plan, event.client))
-        self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
-        self.status = server.gui.add_markdown("")
-        self.chain = server.gui.add_markdown("")
-        self.plan = server.gui.add_markdown("")
         self.marker = server.scene.add_icosphere("/agent/prediction", radius=0.015, color=PREDICTION_COLOR,
                                                  visible=False)
         self.target_marker = server.scene.add_icosphere("/agent/target", radius=0.008, color=TARGET_COLOR,
