@@ -21,10 +21,11 @@ from hulc2_app.affordance.colour_swap import swap_colours
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
-from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+from hulc2_app.affordance.runs import FORMAT_VERSION
 from hulc2_app.affordance.train import TrainingPass, train_step
 from hulc2_app.language import DEFAULT_MODEL, SentenceEncoder
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import choose_device
 
 BATCH = 32

@@ -10,7 +10,8 @@ import torch
 
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss
-from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
+from hulc2_app.affordance.predict import AffordancePredictor
+from hulc2_app.training.checkpoint import CheckpointError
 
 TINY = AffordanceConfig(image_size=64, width=8)
 
@@ -256,7 +257,8 @@ def test_the_pixel_depth_head_learns_depth_from_where_the_object_is():
 def test_the_depth_is_read_at_the_argmax_unless_told_and_old_runs_still_load(tmp_path):
     from dataclasses import replace
 
-    from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+    from hulc2_app.affordance.runs import FORMAT_VERSION
+    from hulc2_app.training.checkpoint import save_weights
 
     torch.manual_seed(0)
     model = AffordanceNet(TINY).eval()
@@ -322,9 +324,9 @@ def test_a_run_can_start_from_another_and_keep_its_encoder_frozen(tmp_path):
     from dataclasses import replace
 
     from hulc2_app.affordance.config import TrainConfig
-    from hulc2_app.affordance.runs import load_weights
     from hulc2_app.affordance.train import train
     from hulc2_app.policy.encoders import AffordanceReadout
+    from hulc2_app.training.checkpoint import load_weights
     from hulc2_app.training.settings import ConfigError
 
     data = _toy_data()

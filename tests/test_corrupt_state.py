@@ -17,16 +17,7 @@ import torch
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.affordance.predict import AffordancePredictor
-from hulc2_app.affordance.runs import (
-    FORMAT_VERSION,
-    CheckpointError,
-    active_run,
-    list_runs,
-    load_weights,
-    read_run,
-    save_weights,
-    set_active,
-)
+from hulc2_app.affordance.runs import FORMAT_VERSION, active_run, list_runs, read_run, set_active
 from hulc2_app.annotate.store import AnnotationStore, StoreError
 from hulc2_app.language import DEFAULT_MODEL
 from hulc2_app.record import cache
@@ -35,6 +26,7 @@ from hulc2_app.record.recovery import recover
 from hulc2_app.record.schemas import PART_SUFFIX
 from hulc2_app.record.session import EnvRecording
 from hulc2_app.tasks.play import scripted_play
+from hulc2_app.training.checkpoint import CheckpointError, load_weights, save_weights
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 

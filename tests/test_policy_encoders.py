@@ -5,7 +5,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hulc2_app.affordance.runs import CheckpointError
 from hulc2_app.policy.config import GripperTrainConfig
 from hulc2_app.policy.encoders import EncoderError, FeatureEncoders, load_encoder
 from hulc2_app.policy.gripper_encoder import egocentric_targets, train_gripper_encoder
@@ -14,6 +13,7 @@ from hulc2_app.record.reader import Recording
 from hulc2_app.tasks.catalog import get_task
 from hulc2_app.tasks.handover import approach_to_handover
 from hulc2_app.tasks.start_states import sample_start
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.training.run_folder import read_history
 
 DEMO = Path(__file__).resolve().parents[1] / "models" / "demo-affordance"

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from hulc2_app.affordance.runs import CheckpointError
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.checkpoint import FORMAT_VERSION, load_policy
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
@@ -17,6 +16,7 @@ from hulc2_app.policy.data import PolicyData, Split
 from hulc2_app.policy.model import PolicyModel, logistic_mixture_nll
 from hulc2_app.policy.train import train
 from hulc2_app.policy.windows import GOAL_IMAGE, frame_rows, gather, goal_windows, language_windows
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.training.events import parse_event
 from hulc2_app.training.settings import ConfigError
 

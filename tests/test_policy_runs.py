@@ -12,11 +12,12 @@ from pathlib import Path
 import pytest
 from test_policy_model import TINY, _embeddings, synthetic_play
 
-from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, set_active
+from hulc2_app.affordance.runs import active_run, list_runs, set_active
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig
 from hulc2_app.policy.runs import active_policy, list_policies, set_active_policy
 from hulc2_app.policy.train import train
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 

@@ -47,8 +47,9 @@ def test_a_prediction_reads_its_depth_and_point_at_its_pixel(tmp_path):
 
     from hulc2_app.affordance.model import AffordanceNet
     from hulc2_app.affordance.predict import AffordancePredictor
-    from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+    from hulc2_app.affordance.runs import FORMAT_VERSION
     from hulc2_app.sim.cameras import CameraCalibration
+    from hulc2_app.training.checkpoint import save_weights
 
     torch.manual_seed(0)
     config = AffordanceConfig(image_size=64, width=8)

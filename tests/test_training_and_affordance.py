@@ -11,7 +11,8 @@ from conftest import wait_for
 
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
-from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, load_weights, save_weights, set_active
+from hulc2_app.affordance.runs import active_run, list_runs, set_active
+from hulc2_app.training.checkpoint import CheckpointError, load_weights, save_weights
 from hulc2_app.training.settings import ConfigError
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.images import heat_overlay

@@ -11,13 +11,11 @@ from torch.nn import functional as F
 
 from hulc2_app.affordance.approach_style import ApproachStyle, StyleTable, read_styles
 from hulc2_app.affordance.preprocess import STATIC_PIXELS, decode_pixel, preprocess
-from hulc2_app.affordance.runs import CheckpointError, build_model, load_weights, read_config
+from hulc2_app.affordance.runs import build_model, read_config
 from hulc2_app.language import clean_instruction
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.checkpoint import load_weights
 from hulc2_app.training.device import choose_device
-
-__all__ = ["AffordancePredictor", "CheckpointError", "Prediction"]  # CheckpointError: what building one raises
-
 
 # a heatmap whose highest cell holds less than this share (40x a uniform 200x200 one) points nowhere: a model
 # trained for an epoch on one recording gives 0.01%, the demo checkpoint about 20%

@@ -28,7 +28,8 @@ from hulc2_app.affordance.counterfactual import counterfactuals
 from hulc2_app.affordance.dataset import AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
 from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
-from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, load_initial_weights, save_weights
+from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, load_initial_weights
+from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.distributed import Runtime
 from hulc2_app.training.events import EventLog

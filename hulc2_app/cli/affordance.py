@@ -147,11 +147,12 @@ def _evaluate_chains(args: argparse.Namespace) -> dict:
 
 
 def _predict(args: argparse.Namespace) -> dict:
-    from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
+    from hulc2_app.affordance.predict import AffordancePredictor
     from hulc2_app.annotate.labels import static_calibration
     from hulc2_app.language import clean_instruction
     from hulc2_app.record.reader import Recording
     from hulc2_app.record.recorder import RecordingError
+    from hulc2_app.training.checkpoint import CheckpointError
 
     try:
         text = clean_instruction(args.text)  # before loading anything

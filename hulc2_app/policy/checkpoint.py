@@ -1,6 +1,6 @@
 """Policy checkpoints: a run folder (training/run_folder.py) whose config.json says kind "policy" and its format
-version, and whose model.pt is a plain float16 state_dict (the affordance checkpoints' format: read with
-weights_only, never unpickled freely, and checked against the model config.json describes).
+version, and whose model.pt is a plain float16 state_dict (every kind's format, training/checkpoint.py: read
+with weights_only, never unpickled freely, and checked against the model config.json describes).
 
 config.json holds what acting needs besides the weights: the model config (with the input parts the data
 gave), the sentence encoder's name, the image features' encoder keys (a vision policy must be fed the same
@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from hulc2_app.affordance.runs import CheckpointError, load_weights
 from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.policy.model import PolicyModel
+from hulc2_app.training.checkpoint import CheckpointError, load_weights
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, read_run_config
 
 FORMAT_VERSION = 2  # 2: state inputs show angles as sines and cosines

@@ -36,10 +36,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from hulc2_app.affordance.preprocess import preprocess
-from hulc2_app.affordance.runs import build_model, load_weights, read_config
+from hulc2_app.affordance.runs import build_model, read_config
 from hulc2_app.policy.gripper_encoder import EncoderError, GripperEncoder
 from hulc2_app.record.cache import CacheConfig, CachedRecording, resize_image
 from hulc2_app.record.features import CAMERAS, FeatureArray, build_features
+from hulc2_app.training.checkpoint import load_weights
 from hulc2_app.training.device import choose_device
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS
 
@@ -118,7 +119,7 @@ def encoder_folder(stored: str, run: str | Path) -> Path:
 
 def load_encoder(folder: str | Path, readout: str = DEFAULT_READOUT, device: str = "cpu") -> ImageEncoder:
     """The encoder a run folder holds: a gripper encoder, or an affordance run read out by `readout`;
-    EncoderError or CheckpointError (affordance/runs.py: damaged weights, another version) says what is wrong."""
+    EncoderError or CheckpointError (training/checkpoint.py: damaged weights, another version) says what is wrong."""
     folder = Path(folder)
     if not (folder / CONFIG).is_file():
         raise EncoderError(f"no encoder checkpoint at {folder} (no {CONFIG}); train it or choose another run folder")

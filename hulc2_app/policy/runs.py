@@ -11,9 +11,9 @@ from pathlib import Path
 
 import torch
 
-from hulc2_app.affordance.runs import CheckpointError, check_kept, check_weights, kept_figure
 from hulc2_app.policy.checkpoint import KIND, model_config, read_config
 from hulc2_app.policy.model import PolicyModel
+from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, Run, RunKind
 
 FIGURES = ("val_nll", "val_gripper_accuracy")  # what the runs list says of a kept validation (summary)

@@ -23,7 +23,6 @@ from typing import TextIO
 import numpy as np
 import torch
 
-from hulc2_app.affordance.runs import save_weights
 from hulc2_app.annotate.auto import scan
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
@@ -34,6 +33,7 @@ from hulc2_app.policy.data import FeatureSource, PolicyData, PolicyDataError, lo
 from hulc2_app.policy.model import PolicyModel
 from hulc2_app.policy.windows import WindowBatch, concat, gather, goal_windows, language_windows
 from hulc2_app.record.features import CAMERAS
+from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import seed_everything
 from hulc2_app.training.distributed import Runtime, training_runtime
 from hulc2_app.training.events import EventLog

@@ -16,10 +16,11 @@ import numpy as np
 
 from hulc2_app.affordance import runs as affordance_runs
 from hulc2_app.affordance.predict import AffordancePredictor, Prediction
-from hulc2_app.affordance.runs import CheckpointError, read_config
+from hulc2_app.affordance.runs import read_config
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.policy import runs as policy_runs
 from hulc2_app.sim.cameras import CameraCalibration
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.training.run_folder import ACTIVE_FILE, FILES, Run, RunKind, read_json
 from hulc2_app.ui.data_jobs import DataJobs
 from hulc2_app.ui.errors import UserError
