@@ -12,7 +12,6 @@ runs are listed by.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
@@ -20,7 +19,7 @@ import torch
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure, read_weights
-from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunKind
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunKind, read_run_config
 from hulc2_app.training.run_folder import Run as Run  # an affordance run is the shared Run
 
 FORMAT_VERSION = 1
@@ -30,21 +29,7 @@ FIGURES = ("val_pixel_error", "val_depth_error_m")  # what the runs list says of
 
 def read_config(folder: str | Path) -> dict:
     """A run's config.json, checked to be an affordance checkpoint this version can read."""
-    folder = Path(folder)
-    config_path, weights = folder / CONFIG, folder / WEIGHTS
-    if not config_path.is_file() or not weights.is_file():
-        raise CheckpointError(f"{folder} is not an affordance checkpoint (needs config.json and model.pt)")
-    try:
-        meta = json.loads(config_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{config_path} is not valid JSON ({exc}); retrain the run") from None
-    if not isinstance(meta, dict) or meta.get("kind") != KIND or meta.get("format_version") != FORMAT_VERSION:
-        version = meta.get("format_version") if isinstance(meta, dict) else None
-        raise CheckpointError(
-            f"{folder} was written by another version (format {version!r}, this app reads {FORMAT_VERSION}); "
-            "retrain it with `hulc2-app train affordance`"
-        )
-    return meta
+    return read_run_config(folder, KIND, FORMAT_VERSION, CheckpointError, "affordance model")
 
 
 def build_model(meta: dict, folder: str | Path) -> AffordanceNet:

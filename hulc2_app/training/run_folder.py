@@ -53,22 +53,27 @@ def read_json(path: str | Path) -> dict | None:
 
 def read_run_config(folder: str | Path, kind: str, format_version: int, error: type[Exception], what: str) -> dict:
     """A run folder's config.json, checked to hold a model of this kind and format version, with its
-    weights beside it; `error` (a Hulc2Error) with what to do otherwise. what: the model in words."""
+    weights beside it; `error` (a Hulc2Error) with what to do otherwise. what: the model in words ("affordance
+    model"; a checkpoint is named by its kind: "an affordance checkpoint")."""
     folder = Path(folder)
     if not (folder / CONFIG).is_file() or not (folder / WEIGHTS).is_file():
-        raise error(f"{folder} is not a {what} checkpoint (needs {CONFIG} and {WEIGHTS}); train the {what} first or "
-                    "choose its run folder")
+        raise error(f"{folder} is not {_a(kind.replace('_', ' '))} checkpoint (needs {CONFIG} and {WEIGHTS}); train "
+                    f"the {what} first or choose its run folder")
     try:
         meta = json.loads((folder / CONFIG).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise error(f"{folder / CONFIG} is not valid JSON ({exc}); train the {what} again") from None
     if not isinstance(meta, dict) or meta.get("kind") != kind:
         found = meta.get("kind") if isinstance(meta, dict) else None
-        raise error(f"{folder} holds a model of kind {found!r}, not a {what}; choose its run folder")
+        raise error(f"{folder} holds a model of kind {found!r}, not {_a(what)}; choose its run folder")
     if meta.get("format_version") != format_version:
         raise error(f"{folder} was written by another version (format {meta.get('format_version')!r}, this app reads "
                     f"{format_version}); train the {what} again")
     return meta
+
+
+def _a(words: str) -> str:
+    return f"{'an' if words[0] in 'aeiou' else 'a'} {words}"
 
 
 def read_history(path: str | Path) -> list[dict]:
