@@ -121,7 +121,7 @@ def test_a_checkpoint_from_another_version_is_refused(tmp_path):
 
 
 def test_random_shift_moves_the_label_with_the_image():
-    from hulc2_app.affordance.train import random_shift
+    from hulc2_app.training.augment import random_shift
 
     image = torch.zeros(4, 3, 32, 32)
     uv = torch.tensor([[10.0, 12.0]] * 4)

@@ -29,6 +29,7 @@ from hulc2_app.affordance.dataset import AffordanceData, Samples
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfactual_loss
 from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
 from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, load_initial_weights
+from hulc2_app.training.augment import random_shift
 from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.distributed import Runtime
@@ -55,17 +56,6 @@ def _batch(data: AffordanceData, samples: Samples, index: np.ndarray, texts: lis
         image, uv = random_shift(image, place, shift_pad, rng)
     depth = torch.from_numpy((samples.depth[index] - depth_mean) / depth_std).to(device)
     return image, language, uv, depth, place
-
-
-def random_shift(image: torch.Tensor, uv: torch.Tensor, pad: int, rng: np.random.Generator
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Shift each image by up to pad pixels (edges replicated) and its label pixel with it."""
-    size = image.shape[-1]
-    padded = torch.nn.functional.pad(image, (pad, pad, pad, pad), mode="replicate")
-    offsets = rng.integers(0, 2 * pad + 1, size=(len(image), 2))
-    out = torch.stack([padded[i, :, y:y + size, x:x + size] for i, (x, y) in enumerate(offsets)])
-    shifted = uv + torch.from_numpy(pad - offsets).to(uv)
-    return out, shifted.clamp(0, size - 1)
 
 
 @torch.no_grad()

@@ -21,13 +21,13 @@ from torch import nn
 from torch.nn import functional as F
 
 from hulc2_app.affordance.preprocess import preprocess
-from hulc2_app.affordance.train import random_shift
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.config import GripperEncoderConfig, GripperTrainConfig
 from hulc2_app.record.cache import CachedRecording
 from hulc2_app.record.features import encoder_key
 from hulc2_app.sim import layout
 from hulc2_app.sim.rotations import euler_to_mat
+from hulc2_app.training.augment import random_shift
 from hulc2_app.training.checkpoint import load_weights, save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.events import EventLog
