@@ -30,12 +30,12 @@ from hulc2_app.affordance.model import AffordanceNet, affordance_loss, counterfa
 from hulc2_app.affordance.preprocess import decode_pixel, preprocess, to_model_pixels
 from hulc2_app.affordance.runs import FORMAT_VERSION, KIND, load_initial_weights
 from hulc2_app.training.augment import random_shift
-from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.distributed import Runtime
 from hulc2_app.training.events import EventLog
+from hulc2_app.training.fit import Validations, set_lr
 from hulc2_app.training.run_folder import RunFolder
-from hulc2_app.training.schedule import Budget, cosine_lr
+from hulc2_app.training.schedule import Budget
 from hulc2_app.training.settings import ConfigError
 
 
@@ -212,9 +212,10 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
     steps_per_epoch = max(1, len(data.train) // config.batch_size)
     total = config.epochs * steps_per_epoch
     budget = Budget(total, config.minutes)
+    validations = Validations(run, events, budget, model, "score")
     step = 0
     eval_interval = min(config.eval_every_steps, max(1, total // 10))
-    since_eval, epoch_s, eval_s = 0, 0.0, 0.0
+    since_eval = 0
     try:
         for epoch in range(1, config.epochs + 1):
             epoch_started = time.perf_counter()
@@ -222,8 +223,7 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             losses = []
             for b in range(steps_per_epoch):
                 index = order[b * config.batch_size:(b + 1) * config.batch_size][runtime.rows()]
-                for group in optimiser.param_groups:
-                    group["lr"] = cosine_lr(config.lr, config.lr_floor, budget.progress(step)) * group["lr_scale"]
+                set_lr(optimiser, config.lr, config.lr_floor, budget.progress(step))
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
                                             config.colour_swap, rng)
                 away = rng.random(len(index)) < config.arm_away if data.arm_away is not None else None
@@ -239,19 +239,13 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             epoch_s = time.perf_counter() - epoch_started
             since_eval += steps_per_epoch
             # stop when another epoch and its validation would end past the budget, validating first
-            over = runtime.agree(budget.would_overrun(epoch_s + eval_s))
+            over = validations.would_overrun(runtime, epoch_s)
             if not (since_eval >= eval_interval or epoch == config.epochs or over):
                 continue
             since_eval = 0
-            if run is not None:
-                eval_started = time.perf_counter()
-                metrics = {"epoch": epoch, "step": step, "train_loss": float(np.mean(losses)),
-                           **evaluate(model, data, data.val, embeddings, depth_mean, depth_std),
-                           "elapsed_s": budget.elapsed_s}
-                eval_s = time.perf_counter() - eval_started
-                metrics["score"] = selection_score(metrics, config)
-                run.evaluated(metrics, "score", lambda path: save_weights(model, path))
-                events.evaluation(metrics)
+            validations({"epoch": epoch, "step": step, "train_loss": float(np.mean(losses))},
+                        lambda: evaluate(model, data, data.val, embeddings, depth_mean, depth_std),
+                        lambda metrics: selection_score(metrics, config))
             if over:
                 break
     finally:

@@ -183,7 +183,8 @@ class GripperTrainConfig:
                                    "comes first)", flag="minutes", low=0, low_open=True)
     steps: int = setting(3000, "optimiser steps at most", flag="steps", low=1)
     batch_size: int = setting(64, "frames per optimiser step", flag="batch", low=1)
-    lr: float = setting(1e-3, "peak learning rate (cosine decay to 5% of it)", low=0, low_open=True)
+    lr: float = setting(1e-3, "peak learning rate; it follows a cosine down to lr_floor", low=0, low_open=True)
+    lr_floor: float = setting(0.05, "share of the learning rate left at the end", low=0, high=1)
     shift_pad: int = setting(4, "random-shift augmentation in pixels (HULC's for the gripper camera)", low=0, high=16)
     val_fraction: float = setting(0.1, "the last share of each recording validates", flag="val-fraction", low=0,
                                   high=1, low_open=True, high_open=True)

@@ -28,11 +28,12 @@ from hulc2_app.record.features import encoder_key
 from hulc2_app.sim import layout
 from hulc2_app.sim.rotations import euler_to_mat
 from hulc2_app.training.augment import random_shift
-from hulc2_app.training.checkpoint import load_weights, save_weights
+from hulc2_app.training.checkpoint import load_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.events import EventLog
+from hulc2_app.training.fit import Validations, set_lr
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunFolder, read_run_config
-from hulc2_app.training.schedule import Budget, cosine_lr
+from hulc2_app.training.schedule import Budget
 
 GRIPPER_KIND = "gripper_encoder"
 FORMAT_VERSION = 1
@@ -155,12 +156,12 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
     mean_t, std_t = torch.from_numpy(mean).to(device), torch.from_numpy(std).to(device)
     budget = Budget(config.steps, config.minutes)
     weights_per_recording = np.array(split, float) / sum(split)
+    validations = Validations(run, events, budget, model, "val_loss")
     losses = []
     try:
         for step in range(1, config.steps + 1):
             model.train()
-            for group in optimiser.param_groups:
-                group["lr"] = cosine_lr(config.lr, 0.05, budget.progress(step - 1))
+            set_lr(optimiser, config.lr, config.lr_floor, budget.progress(step - 1))
             which = rng.choice(len(caches), size=config.batch_size, p=weights_per_recording)
             index = np.array([rng.integers(0, split[k]) for k in which])
             image, target, weight = _batch(frames, which, index, device)
@@ -174,11 +175,9 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
             done = step == config.steps or budget.progress(step) >= 1.0
             events.step(step, config.steps, 1, budget.progress(step), budget.elapsed_s, loss=losses[-1])
             if step % config.eval_every_steps == 0 or done:
-                metrics = {"step": step, "train_loss": float(np.mean(losses)),
-                           **_validate(model, frames, split, mean_t, std_t, device), "elapsed_s": budget.elapsed_s}
+                validations({"step": step, "train_loss": float(np.mean(losses))},
+                            lambda: _validate(model, frames, split, mean_t, std_t, device))
                 losses = []
-                run.evaluated(metrics, "val_loss", lambda path: save_weights(model, path))
-                events.evaluation(metrics)
             if done:
                 break
     finally:

@@ -33,12 +33,12 @@ from hulc2_app.policy.data import FeatureSource, PolicyData, PolicyDataError, lo
 from hulc2_app.policy.model import PolicyModel
 from hulc2_app.policy.windows import WindowBatch, concat, gather, goal_windows, language_windows
 from hulc2_app.record.features import CAMERAS
-from hulc2_app.training.checkpoint import save_weights
 from hulc2_app.training.device import seed_everything
 from hulc2_app.training.distributed import Runtime, training_runtime
 from hulc2_app.training.events import EventLog
+from hulc2_app.training.fit import Validations, set_lr
 from hulc2_app.training.run_folder import RunFolder
-from hulc2_app.training.schedule import Budget, cosine_lr
+from hulc2_app.training.schedule import Budget
 from hulc2_app.training.settings import ConfigError
 from hulc2_app.untrusted import terminal_text
 
@@ -175,14 +175,12 @@ def _train(data: PolicyData, embeddings: np.ndarray, out: str | Path, config: Po
     steps_per_epoch = max(1, math.ceil(data.train.play_frames / (c.goal_batch or c.language_batch)))
     total = c.epochs * steps_per_epoch
     budget = Budget(total, c.minutes)
+    validations = Validations(run, events, budget, model, "val_nll")
     losses: list[float] = []
-    step_s = eval_s = 0.0
     try:
         for step in range(1, total + 1):
             started = time.perf_counter()
-            lr = cosine_lr(c.lr, c.lr_floor, budget.progress(step - 1))
-            for group in optimiser.param_groups:
-                group["lr"] = lr
+            lr = set_lr(optimiser, c.lr, c.lr_floor, budget.progress(step - 1))
             batch = _rows(WindowBatch.from_array(runtime.shared(_draw(data, c, rng).to_array())), c.language_batch,
                           runtime)
             parts = step_model(*_tensors(data, batch, embeddings, c.window_max, runtime.device))
@@ -195,18 +193,12 @@ def _train(data: PolicyData, embeddings: np.ndarray, out: str | Path, config: Po
             losses.append(values["loss"])
             epoch = (step - 1) // steps_per_epoch + 1
             events.step(step, total, epoch, budget.progress(step), budget.elapsed_s, **values, lr=lr)
-            step_s = time.perf_counter() - started
-            over = runtime.agree(budget.would_overrun(step_s + eval_s))
+            over = validations.would_overrun(runtime, time.perf_counter() - started)
             if not (step % c.eval_every_steps == 0 or step == total or over):
                 continue
-            if run is not None:
-                eval_started = time.perf_counter()
-                metrics = {"epoch": epoch, "step": step, "train_loss": float(np.mean(losses)),
-                           **validate(model, data, val_windows, embeddings, c.window_max), "elapsed_s": budget.elapsed_s}
-                eval_s = time.perf_counter() - eval_started
-                losses = []
-                run.evaluated(metrics, "val_nll", lambda path: save_weights(model, path))
-                events.evaluation(metrics)
+            validations({"epoch": epoch, "step": step, "train_loss": float(np.mean(losses))},
+                        lambda: validate(model, data, val_windows, embeddings, c.window_max))
+            losses = []
             if over:
                 break
     finally:
