@@ -10,13 +10,13 @@ import pytest
 import torch
 from helpers.policy_data import LENGTH, TINY_POLICY, embeddings, synthetic_play
 
-from hulc2_app.affordance.runs import CheckpointError
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.checkpoint import FORMAT_VERSION, load_policy
 from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
 from hulc2_app.policy.model import PolicyModel, logistic_mixture_nll
 from hulc2_app.policy.train import train
 from hulc2_app.policy.windows import GOAL_IMAGE, frame_rows, gather, goal_windows, language_windows
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.training.events import parse_event
 from hulc2_app.training.settings import ConfigError
 

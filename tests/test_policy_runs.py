@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 from helpers.policy_data import tiny_policy
 
-from hulc2_app.affordance.runs import CheckpointError, active_run, list_runs, set_active
+from hulc2_app.affordance.runs import active_run, list_runs, set_active
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.policy.runs import active_policy, list_policies, set_active_policy
+from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.models import ModelsController
 
