@@ -113,10 +113,16 @@ def test_block_segmentation_finds_a_block_where_it_projects(physics_env):
     assert masks.any() and not (masks[0] & masks[1]).any()
 
 
-def test_a_checkpoint_from_another_version_is_refused(tmp_path):
-    (tmp_path / "config.json").write_text(json.dumps({"kind": "affordance", "format_version": 999}))
+@pytest.mark.parametrize("config, message", [
+    ({"kind": "affordance", "format_version": 999}, "written by another version .format 999"),
+    ({"format_version": 1}, "older version .its config.json names no model kind.; train the affordance model again"),
+    ({"kind": "policy", "format_version": 1}, "kind 'policy', not an affordance model; choose its run folder"),
+    ([1, 2], "holds no settings object"),
+])
+def test_a_checkpoint_of_another_version_or_kind_is_refused_saying_so(tmp_path, config, message):
+    (tmp_path / "config.json").write_text(json.dumps(config))
     (tmp_path / "model.pt").write_bytes(b"")
-    with pytest.raises(CheckpointError, match="another version"):
+    with pytest.raises(CheckpointError, match=message):
         AffordancePredictor(tmp_path, encoder=object())
 
 

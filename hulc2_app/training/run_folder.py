@@ -63,9 +63,13 @@ def read_run_config(folder: str | Path, kind: str, format_version: int, error: t
         meta = json.loads((folder / CONFIG).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise error(f"{folder / CONFIG} is not valid JSON ({exc}); train the {what} again") from None
-    if not isinstance(meta, dict) or meta.get("kind") != kind:
-        found = meta.get("kind") if isinstance(meta, dict) else None
-        raise error(f"{folder} holds a model of kind {found!r}, not {_a(what)}; choose its run folder")
+    if not isinstance(meta, dict):
+        raise error(f"{folder / CONFIG} holds no settings object; train the {what} again")
+    if "kind" not in meta:  # written before run folders said their kind
+        raise error(f"{folder} was written by an older version (its {CONFIG} names no model kind); train the {what} "
+                    f"again")
+    if meta["kind"] != kind:
+        raise error(f"{folder} holds a model of kind {meta['kind']!r}, not {_a(what)}; choose its run folder")
     if meta.get("format_version") != format_version:
         raise error(f"{folder} was written by another version (format {meta.get('format_version')!r}, this app reads "
                     f"{format_version}); train the {what} again")
