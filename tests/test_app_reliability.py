@@ -15,6 +15,7 @@ from hulc2_app.annotate.auto import auto_annotate
 from hulc2_app.annotate.labels import extract_all
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
+from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.record import schemas
 from hulc2_app.record.reader import Recording, inspect
 from hulc2_app.record.session import EnvRecording
@@ -23,7 +24,6 @@ from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.controller import AppController, UserError
 from hulc2_app.ui.data_panel import DataFacts
 from hulc2_app.ui.models import ModelsController
-from hulc2_app.ui.train_job import KINDS
 from hulc2_app.ui.train_tab import runs_markdown
 
 DEMOS = Path(__file__).parents[1] / "models"
@@ -183,7 +183,7 @@ def test_damaged_run_files_make_their_run_unusable_and_the_rest_goes_on(tmp_path
                 assert str(run.path / ("config.json" if run.name == "huge-policy" else "metrics.json")) in run.problem
                 assert "(unusable)" in run.label
             assert controller.active_run(kind).name == good and controller.active_reason(kind) == "the only usable run"
-            table = runs_markdown(KINDS[kind], runs, controller.active_run(kind), controller.active_reason(kind))
+            table = runs_markdown(MODEL_KINDS[kind], runs, controller.active_run(kind), controller.active_reason(kind))
             assert table.count("unusable: ") == len(damaged)
         huge = next(r for r in controller.runs("policy") if r.name == "huge-policy")
         assert "describes a policy this version cannot build" in huge.problem

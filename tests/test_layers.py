@@ -8,7 +8,8 @@ PACKAGE = Path(__file__).parents[1] / "hulc2_app"
 # lowest first; the foundation's modules may import one another (the circle check still holds for them)
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("__init__", "errors", "config", "files", "untrusted", "wording", "language_adapter", "language"),
-    ("sim",), ("tasks",), ("record",), ("training",), ("annotate",), ("affordance",), ("policy",), ("planning",),
+    ("sim",), ("tasks",), ("record",), ("training",), ("annotate",), ("affordance",), ("policy",), ("model_kinds",),
+    ("planning",),
     ("agent",), ("evaluate",), ("ui",), ("cli",),
 )
 RANK = {unit: rank for rank, units in enumerate(LAYERS) for unit in units}

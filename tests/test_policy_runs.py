@@ -57,6 +57,9 @@ def test_each_kind_lists_its_own_runs_with_its_own_figures(tmp_path, policy_run)
     controller = ModelsController(models, tmp_path / "recordings", AnnotationStore(tmp_path / "a.sqlite3"))
     assert [r.name for r in controller.runs("policy")] == ["newer", "older"]
     assert [r.name for r in controller.runs()] == ["demo-affordance"]
+    (gripper,) = controller.runs("gripper_encoder")  # the third kind, listed and chosen the same way
+    assert gripper.name == "demo-gripper-encoder" and gripper.usable and " cm to the nearest block" in gripper.label
+    assert controller.active_run("gripper_encoder").name == "demo-gripper-encoder"
 
 
 def test_choosing_a_policy_keeps_the_affordance_choice_in_active_json(tmp_path, policy_run):

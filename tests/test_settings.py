@@ -9,8 +9,9 @@ import pytest
 
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, decoder_channels_for, training_config
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.training.settings import ConfigError
-from hulc2_app.ui.train_job import KINDS, TrainOptions
+from hulc2_app.ui.train_job import TrainOptions
 
 DEMO = Path(__file__).resolve().parents[1] / "models" / "demo-affordance"
 
@@ -63,7 +64,7 @@ def test_a_value_out_of_range_is_refused_when_the_config_is_built(build, message
 def test_the_command_line_and_the_form_expose_the_same_settings_with_the_same_defaults():
     parser = _train_parser()
     cli = {a.dest: a.default for a in parser._actions if a.option_strings and a.dest not in ("help", "json", "quiet")}
-    form = {item.name: item for item in KINDS["affordance"].form()}
+    form = {item.name: item for item in MODEL_KINDS["affordance"].form()}
     assert {"data_fraction", "val_fraction", "epochs", "minutes", "image_size", "width"} == set(form)
     assert set(form) <= set(cli), "every form field is a flag of `train affordance`"
     train, model = TrainConfig(), AffordanceConfig()
@@ -96,6 +97,14 @@ def test_the_job_runner_passes_the_settings_as_the_command_line_reads_them():
         TrainOptions("recs", "models/p", kind="policy", settings={"lr": float("nan")})
     with pytest.raises(ConfigError, match="no model kind"):
         TrainOptions("recs", "models/x", kind="planner")
+    # the gripper-camera encoder is a model kind like the others: its command, its form, its flags
+    gripper = MODEL_KINDS["gripper_encoder"]
+    assert {item.name for item in gripper.form()} == {"minutes", "steps", "val_fraction"}
+    argv = TrainOptions("recs", "models/g", kind="gripper_encoder", settings={"steps": 200, "minutes": 2.0}).argv()
+    assert argv[argv.index("train"):argv.index("train") + 3] == ["train", "gripper-encoder", "--json"]
+    assert argv[argv.index("--steps") + 1] == "200" and argv[argv.index("--minutes") + 1] == "2.0"
+    with pytest.raises(ConfigError, match="steps must be"):
+        TrainOptions("recs", "models/g", kind="gripper_encoder", settings={"steps": 0})
 
 
 def test_the_command_line_refuses_a_bad_setting_in_one_line(tmp_path, capsys):

@@ -19,6 +19,7 @@ from viser._gui_handles import _parse_markdown
 
 from hulc2_app.affordance.predict import Prediction
 from hulc2_app.annotate.store import Window
+from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.planning.api import Step
 from hulc2_app.planning.plan import Plan
 from hulc2_app.record.reader import Recording
@@ -33,7 +34,6 @@ from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.plan_run import backend_text
 from hulc2_app.ui.recordings import contradictions
 from hulc2_app.ui.recordings_tab import summary_text, warning_text
-from hulc2_app.ui.train_job import KINDS
 from hulc2_app.ui.train_tab import data_job_text, folders_text, runs_markdown, training_text
 
 DEMO_AFFORDANCE = Path(__file__).parents[1] / "models" / "demo-affordance"
@@ -91,7 +91,7 @@ def test_the_data_panel_shows_file_names_and_tasks_as_text(hostile):
 
 
 def test_the_runs_table_shows_run_folders_and_their_files_as_text(hostile):
-    kind = KINDS["affordance"]
+    kind = MODEL_KINDS["affordance"]
     figures = {"val_pixel_error": hostile, "val_depth_error_m": 0.01, "score": float("nan"), "epoch": hostile}
     runs = [Run(hostile, Path(hostile), 2.0, figures, [figures], problem=hostile),
             Run("good", Path("good"), 1.0, {"val_pixel_error": 3.0, "val_depth_error_m": 0.02, "score": 0.5, "epoch": 2})]
@@ -107,7 +107,7 @@ def test_the_train_tabs_lines_show_jobs_and_folders_as_text(hostile):
     done = DataJob("Extract labels", state="done", result={"labelled_frames": 3, "windows": 1, "saved": f"/x/{hostile}"})
     for job in (failed, running, done):
         assert_inert(data_job_text(job))
-    job = mock.Mock(kind=KINDS["policy"], state="failed", progress=0.5, evals=[], error=hostile)
+    job = mock.Mock(kind=MODEL_KINDS["policy"], state="failed", progress=0.5, evals=[], error=hostile)
     job.name = hostile
     assert_inert(training_text(job))
     assert_inert(folders_text(Path(hostile), 3, Path(hostile)))

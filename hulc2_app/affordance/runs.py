@@ -16,9 +16,10 @@ from pathlib import Path
 
 import torch
 
-from hulc2_app.affordance.config import AffordanceConfig
+from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
 from hulc2_app.affordance.model import AffordanceNet
 from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure, read_weights
+from hulc2_app.training.model_kind import Metric, ModelKind
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunKind, read_run_config
 from hulc2_app.training.run_folder import Run as Run  # an affordance run is the shared Run
 
@@ -74,3 +75,8 @@ def summary(best: dict) -> str:
 # runs from before config.json had a kind are affordance runs
 RUNS = RunKind(KIND, check_run, CheckpointError, summary, score="score", untagged=True)
 read_run, list_runs, active_run, set_active = RUNS.read, RUNS.runs, RUNS.active, RUNS.set_active
+
+_PIXEL, _DEPTH = Metric("val_pixel_error", "pixel error", "px"), Metric("val_depth_error_m", "depth error", "cm", 100.0)
+# score: the selection score the kept checkpoint was chosen by (each error over its target, summed)
+MODEL = ModelKind("affordance", "affordance", RUNS, "Use for predictions", (TrainConfig, AffordanceConfig),
+                  training_config, (_PIXEL, _DEPTH), (_PIXEL, _DEPTH, Metric("score", "score", "")))

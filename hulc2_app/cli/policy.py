@@ -6,7 +6,6 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 from hulc2_app.cli.common import AddCommand, UsageError, say
 from hulc2_app.config import FOLDERS, SimConfig
@@ -36,18 +35,17 @@ def _static_encoder(chosen: str | None, models: str) -> str:
 
 
 def _gripper_encoder(chosen: str | None, models: str) -> str:
-    """The gripper camera's encoder: the chosen run, else the newest gripper-encoder run in models."""
+    """The gripper camera's encoder: the chosen run, else the active one in models (the Train tab's choice, else
+    the usable one with the lowest validation loss)."""
     if chosen:
         return chosen
-    from hulc2_app.policy.gripper_encoder import GRIPPER_KIND
-    from hulc2_app.training.run_folder import CONFIG, WEIGHTS, read_json
+    from hulc2_app.policy.gripper_encoder import GRIPPER_RUNS
 
-    runs = [p for p in Path(models).glob("*") if (p / WEIGHTS).is_file()
-            and (read_json(p / CONFIG) or {}).get("kind") == GRIPPER_KIND]
-    if not runs:
-        raise UsageError(f"no gripper-camera encoder in {models}; train one with `train gripper-encoder` or name "
-                         "one with --gripper-encoder")
-    return str(max(runs, key=lambda p: p.stat().st_mtime))
+    run = GRIPPER_RUNS.active(models)
+    if run is None:
+        raise UsageError(f"no usable gripper-camera encoder in {models}; train one with `train gripper-encoder` or "
+                         "name one with --gripper-encoder")
+    return str(run.path)
 
 
 def _train_gripper(args: argparse.Namespace) -> dict:
@@ -143,7 +141,7 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--out", help="run folder (default: models/policy-<time>)")
     p.add_argument("--static-encoder", help="affordance run whose encoder reads the static camera (default: "
                                             "the active one)")
-    p.add_argument("--gripper-encoder", help="gripper-encoder run (default: the newest in --models)")
+    p.add_argument("--gripper-encoder", help="gripper-encoder run (default: the active one in --models)")
     add_arguments(p, PolicyTrainConfig, PolicyConfig)  # the settings' flags, defaults and help (policy/config.py)
     p = add("evaluate", f"a policy's rollouts on single tasks, the oracle asked every step, {MAX_STEPS} steps each",
             _evaluate, kind="policy")

@@ -180,14 +180,17 @@ class GripperTrainConfig:
     # 3000 steps of 64 frames: ~3 CPU-minutes, 16 minutes on a busy 2-core machine. On 2 hours of play the
     # nearest block's validation error fell from 2.3 cm at 1000 steps to 1.8 cm at 2500 and then held
     minutes: float = setting(20.0, "wall-clock budget (training stops at the budget or the steps, whichever "
-                                   "comes first)", flag="minutes", low=0, low_open=True)
-    steps: int = setting(3000, "optimiser steps at most", flag="steps", low=1)
+                                   "comes first)", flag="minutes", low=0, low_open=True,
+                             form=FormField("Minutes", low=0.5, step=1.0))
+    steps: int = setting(3000, "optimiser steps at most", flag="steps", low=1,
+                         form=FormField("Steps", low=100, high=100000, step=100))
     batch_size: int = setting(64, "frames per optimiser step", flag="batch", low=1)
     lr: float = setting(1e-3, "peak learning rate; it follows a cosine down to lr_floor", low=0, low_open=True)
     lr_floor: float = setting(0.05, "share of the learning rate left at the end", low=0, high=1)
     shift_pad: int = setting(4, "random-shift augmentation in pixels (HULC's for the gripper camera)", low=0, high=16)
     val_fraction: float = setting(0.1, "the last share of each recording validates", flag="val-fraction", low=0,
-                                  high=1, low_open=True, high_open=True)
+                                  high=1, low_open=True, high_open=True,
+                                  form=FormField("Validation share", low=0.05, high=0.5, step=0.05, slider=True))
     eval_every_steps: int = setting(500, "steps between validations", low=1)
     seed: int = setting(0, "seed of the initial weights and the batches", flag="seed", low=0)
     device: str = setting("auto", "where to train: auto (CUDA when present, else the CPU), cpu or cuda",

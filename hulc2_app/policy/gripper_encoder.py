@@ -10,10 +10,10 @@ docs/experiments.md has the probes that chose it over random weights and the aff
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 import torch
@@ -28,11 +28,12 @@ from hulc2_app.record.features import encoder_key
 from hulc2_app.sim import layout
 from hulc2_app.sim.rotations import euler_to_mat
 from hulc2_app.training.augment import random_shift
-from hulc2_app.training.checkpoint import load_weights
+from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure, load_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.events import EventLog
 from hulc2_app.training.fit import Validations, set_lr
-from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunFolder, read_run_config
+from hulc2_app.training.model_kind import Metric, ModelKind
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunFolder, RunKind, read_run_config
 from hulc2_app.training.schedule import Budget
 
 GRIPPER_KIND = "gripper_encoder"
@@ -228,3 +229,35 @@ def _validate(model: GripperNet, frames: list, split: list[int], mean: torch.Ten
 
 
 # --------------------------------------------------------------------------------------------- together
+
+
+def check_gripper_run(folder: str | Path) -> dict:
+    """A gripper encoder run's config, checked to build and its weights to fit (EncoderError saying why not)."""
+    meta = read_gripper_config(folder)
+    try:
+        with torch.device("meta"):
+            model = GripperNet(GripperEncoderConfig(**meta["model"]))
+        check_weights(model, Path(folder) / WEIGHTS)
+        check_kept(folder, ("val_loss",))  # the block error is NaN where no block came near
+    except (KeyError, TypeError, ValueError) as exc:
+        raise EncoderError(f"{Path(folder) / CONFIG} describes an encoder this version cannot build ({exc}); train "
+                           "the gripper encoder again") from None
+    except CheckpointError as exc:
+        raise EncoderError(str(exc)) from None
+    return meta
+
+
+def _summary(best: dict) -> str:
+    """A kept validation in words: the loss and the nearest block's error in the hand's frame."""
+    return f"{kept_figure(best, 'val_loss')} loss  {kept_figure(best, 'val_near_block_error_cm')} cm to the nearest block"
+
+
+def gripper_configs(values: Mapping[str, Any]) -> GripperTrainConfig:
+    """The training config for settings given by field name (the command line's or the Train tab's form's)."""
+    return GripperTrainConfig(**values)
+
+
+GRIPPER_RUNS = RunKind(GRIPPER_KIND, check_gripper_run, EncoderError, _summary, score="val_loss")
+_LOSS, _NEAR = Metric("val_loss", "loss", ""), Metric("val_near_block_error_cm", "nearest block", "cm")
+MODEL = ModelKind(GRIPPER_KIND, "gripper-encoder", GRIPPER_RUNS, "Use for policy training", (GripperTrainConfig,),
+                  gripper_configs, (_LOSS, _NEAR), (_LOSS, _NEAR), axis="step")

@@ -12,8 +12,10 @@ from pathlib import Path
 import torch
 
 from hulc2_app.policy.checkpoint import KIND, model_config, read_config
+from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
 from hulc2_app.policy.model import PolicyModel
 from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure
+from hulc2_app.training.model_kind import Metric, ModelKind
 from hulc2_app.training.run_folder import CONFIG, WEIGHTS, Run, RunKind
 
 FIGURES = ("val_nll", "val_gripper_accuracy")  # what the runs list says of a kept validation (summary)
@@ -62,3 +64,9 @@ def set_active_policy(models_dir: str | Path, name: str) -> Run:
     """Choose the policy the agent acts with (the affordance model's choice stays); CheckpointError, saying why,
     for a run that is missing, not a policy or cannot be loaded."""
     return RUNS.set_active(models_dir, name)
+
+_NLL, _GRIPPER = Metric("val_nll", "action NLL", "nats"), Metric("val_gripper_accuracy", "gripper accuracy", "%", 100.0)
+# arm error: mean |action - the mixture's mean| over the arm's relative action dimensions (in [-1, 1]); the policy
+# validates every few hundred steps (several times an epoch), so its curves are drawn against steps
+MODEL = ModelKind("policy", "policy", RUNS, "Use for the agent", (PolicyTrainConfig, PolicyConfig), policy_configs,
+                  (_NLL, _GRIPPER), (_NLL, _GRIPPER, Metric("val_arm_error", "arm error", "")), axis="step")

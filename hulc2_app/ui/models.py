@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.affordance import runs as affordance_runs
 from hulc2_app.affordance.predict import AffordancePredictor, Prediction
 from hulc2_app.affordance.runs import read_config
 from hulc2_app.annotate.store import AnnotationStore
-from hulc2_app.policy import runs as policy_runs
+from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.sim.cameras import CameraCalibration
 from hulc2_app.training.checkpoint import CheckpointError
 from hulc2_app.training.run_folder import ACTIVE_FILE, FILES, Run, RunKind, read_json
@@ -26,13 +25,11 @@ from hulc2_app.ui.data_jobs import DataJobs
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.train_job import TrainingJob, TrainOptions
 
-RUN_KINDS: dict[str, RunKind] = {k.name: k for k in (affordance_runs.RUNS, policy_runs.RUNS)}  # the Train tab's kinds
-
 
 def _run_kind(kind: str) -> RunKind:
-    if kind not in RUN_KINDS:
-        raise UserError(f"no model kind {kind!r}; there are: {', '.join(RUN_KINDS)}")
-    return RUN_KINDS[kind]
+    if kind not in MODEL_KINDS:
+        raise UserError(f"no model kind {kind!r}; there are: {', '.join(MODEL_KINDS)}")
+    return MODEL_KINDS[kind].runs
 
 
 class ModelsController:

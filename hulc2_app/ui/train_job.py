@@ -5,8 +5,9 @@ crash in training cannot take the UI down. The child prints its progress lines (
 stderr and its result on stdout; anything else on stderr is log text, and the last of it is the error
 when the child fails. Cancelling terminates it; the best checkpoint written so far stays usable.
 
-What differs between models is a ModelKind in KINDS: its command, its settings (the config dataclasses
-whose fields make the command's flags and the Train tab's form) and the validation errors it reports.
+What differs between models is their ModelKind (hulc2_app/model_kinds.py MODEL_KINDS): its command, its settings
+(the config dataclasses whose fields make the command's flags and the Train tab's form) and the validation errors it
+reports.
 """
 
 from __future__ import annotations
@@ -23,71 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
-from hulc2_app.policy.config import PolicyConfig, PolicyTrainConfig, policy_configs
+from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.training.events import EVAL, STEP, parse_event
-from hulc2_app.training.settings import ConfigError, FormItem, form_items, to_argv
+from hulc2_app.training.settings import ConfigError, to_argv
 
 NICENESS = 10  # the sim loop and the browser stay smooth while training runs
 MAX_LOSS_POINTS = 2000  # plotted training losses (older ones are thinned)
-
-
-@dataclass(frozen=True)
-class Metric:
-    """A validation figure a model's eval events carry, as the Train tab shows it (value x scale, in unit)."""
-
-    key: str
-    label: str
-    unit: str
-    scale: float = 1.0
-
-    def show(self, event: dict) -> str:
-        return f"{self.label} {event[self.key] * self.scale:.1f} {self.unit}"
-
-    @property
-    def heading(self) -> str:
-        """The figure's name with its unit, as a table's column says it."""
-        return f"{self.label} ({self.unit})" if self.unit else self.label
-
-
-@dataclass(frozen=True)
-class ModelKind:
-    """A model the Train tab can train: `hulc2-app train <name>` with the settings of `configs`."""
-
-    name: str
-    configs: tuple[type, ...]  # the config dataclasses whose settings the command takes
-    build: Callable[[Mapping[str, Any]], Any]  # settings by field name -> the checked config (ConfigError)
-    metrics: tuple[Metric, ...]  # what its evaluations report, shown in the log and the plot
-    # what the runs table compares runs by: the metrics and what else a kept evaluation holds
-    figures: tuple[Metric, ...]
-    # the eval events' count their curves are drawn against: the affordance model validates after an epoch, the
-    # policy every few hundred steps (several times an epoch)
-    axis: str = "epoch"
-
-    def form(self) -> list[FormItem]:
-        """The settings the Train tab's form shows, with the values it starts at."""
-        return form_items(*self.configs)
-
-    def at(self, event: dict) -> str:
-        """Where in the run an eval event is: "epoch 3" or "step 500"."""
-        return f"{self.axis} {event[self.axis]}"
-
-    def describe(self, event: dict) -> str:
-        """One log line for an eval event."""
-        figures = ", ".join(m.show(event) for m in self.metrics)
-        return f"{self.at(event)}: train loss {event['train_loss']:.3f}, validation {figures} ({event['elapsed_s']:.0f} s)"
-
-
-_PIXEL, _DEPTH = Metric("val_pixel_error", "pixel error", "px"), Metric("val_depth_error_m", "depth error", "cm", 100.0)
-_NLL, _GRIPPER = Metric("val_nll", "action NLL", "nats"), Metric("val_gripper_accuracy", "gripper accuracy", "%", 100.0)
-KINDS = {
-    # score: the selection score the kept checkpoint was chosen by (each error over its target, summed)
-    "affordance": ModelKind("affordance", (TrainConfig, AffordanceConfig), training_config, (_PIXEL, _DEPTH),
-                            (_PIXEL, _DEPTH, Metric("score", "score", ""))),
-    # arm error: mean |action - the mixture's mean| over the arm's relative action dimensions (in [-1, 1])
-    "policy": ModelKind("policy", (PolicyTrainConfig, PolicyConfig), policy_configs, (_NLL, _GRIPPER),
-                        (_NLL, _GRIPPER, Metric("val_arm_error", "arm error", "")), axis="step"),
-}
 
 
 @dataclass(frozen=True)
@@ -101,13 +43,14 @@ class TrainOptions:
     settings: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ConfigError(f"no model kind {self.kind!r}; there are: {', '.join(KINDS)}")
-        KINDS[self.kind].build(self.settings)
+        if self.kind not in MODEL_KINDS:
+            raise ConfigError(f"no model kind {self.kind!r}; there are: {', '.join(MODEL_KINDS)}")
+        MODEL_KINDS[self.kind].build(self.settings)
 
     def argv(self) -> list[str]:
-        return [sys.executable, "-m", "hulc2_app.cli", "train", self.kind, "--json", "--recordings", self.recordings,
-                "--out", self.out, *to_argv(self.settings, *KINDS[self.kind].configs)]
+        kind = MODEL_KINDS[self.kind]
+        return [sys.executable, "-m", "hulc2_app.cli", "train", kind.command, "--json", "--recordings", self.recordings,
+                "--out", self.out, *to_argv(self.settings, *kind.configs)]
 
 
 class TrainingJob:
@@ -115,7 +58,7 @@ class TrainingJob:
 
     def __init__(self, options: TrainOptions, on_change: Callable[[TrainingJob], None] | None = None) -> None:
         self.options = options
-        self.kind = KINDS[options.kind]
+        self.kind = MODEL_KINDS[options.kind]
         self.on_change = on_change
         self.name = Path(options.out).name
         self.state = "running"

@@ -3,7 +3,7 @@
 The Data folder shows what the recordings folder holds for training (data_panel.py), refreshed whenever the
 store, the labels file or the folder changes (the data watch, about once a second), and runs auto-annotation
 and label extraction in the background with their progress (data_jobs.py). The Model dropdown picks the kind
-(train_job.KINDS); the form is made from that kind's settings (its config dataclasses' fields, the same ones
+(hulc2_app/model_kinds.py MODEL_KINDS); the form is made from that kind's settings (its config dataclasses' fields, the same ones
 `hulc2-app train <kind>` takes as flags) and the runs table compares that kind's runs by their kept validation
 figures, saying which is active and why. The curves and the status follow the job, whatever kind the dropdown
 shows meanwhile.
@@ -24,6 +24,8 @@ import viser
 
 from hulc2_app.config import DATA
 from hulc2_app.errors import Hulc2Error
+from hulc2_app.model_kinds import MODEL_KINDS
+from hulc2_app.training.model_kind import Metric, ModelKind
 from hulc2_app.training.run_folder import Run
 from hulc2_app.training.settings import FormItem
 from hulc2_app.ui.data_jobs import DataJob
@@ -31,12 +33,11 @@ from hulc2_app.ui.data_panel import DataFacts, data_markdown
 from hulc2_app.ui.errors import UserError, notify_error
 from hulc2_app.ui.images import code
 from hulc2_app.ui.models import ModelsController
-from hulc2_app.ui.train_job import KINDS, Metric, ModelKind, TrainingJob
+from hulc2_app.ui.train_job import TrainingJob
 from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import figure, plural
 
 FIRST_KIND = "affordance"  # the form a new page starts with: the model the policy's static encoder comes from
-USE = {"affordance": "Use for predictions", "policy": "Use for the agent"}  # what each kind's active run is for
 LOG_LINES = 12
 PLOT_COLOURS = ("#1c7ed6", "#f08c00", "#2f9e44")  # the validation metrics' curves, each on its own axis
 STATES = {"running": "Training", "done": "Finished", "failed": "Failed", "cancelled": "Cancelled"}
@@ -171,7 +172,7 @@ class TrainTab:
         self.models = models
         # the form and the metric plot are rebuilt from GUI callbacks and from the job's reader threads
         self._lock = threading.RLock()
-        self.kind = KINDS[FIRST_KIND]  # the kind the form and the runs list show
+        self.kind = MODEL_KINDS[FIRST_KIND]  # the kind the form and the runs list show
         self._values: dict[str, dict[str, Any]] = {}  # each kind's form values, kept while another kind is shown
         self.items: list[FormItem] = []
         self.inputs: dict[str, Any] = {}  # the shown kind's GUI handles, by setting name
@@ -193,7 +194,7 @@ class TrainTab:
             self.data_progress = server.gui.add_progress_bar(0.0, color="teal", visible=False)
             self.data_status = server.gui.add_markdown("")
         with server.gui.add_folder("New run"):
-            self.model = server.gui.add_dropdown("Model", options=tuple(KINDS), initial_value=self.kind.name)
+            self.model = server.gui.add_dropdown("Model", options=tuple(MODEL_KINDS), initial_value=self.kind.name)
             self.name = server.gui.add_text("Run name", initial_value="", hint="")
             self.settings = server.gui.add_folder(None)  # holds the kind's settings in place when they are rebuilt
             self.start = server.gui.add_button("Start training", color="green")
@@ -214,11 +215,11 @@ class TrainTab:
         self.log = server.gui.add_html("")
         with server.gui.add_folder("Runs"):
             self.runs = server.gui.add_dropdown("Run", options=("(none)",))
-            self.use = server.gui.add_button(USE[self.kind.name])
+            self.use = server.gui.add_button(self.kind.use)
             self.use.on_click(lambda event: self._use(event.client))
             self.table = server.gui.add_markdown("")
         self._listed: tuple[str, dict[str, str]] = (self.kind.name, {})  # (kind, run name by label) in the dropdown
-        self.model.on_update(lambda _: self._choose_kind(KINDS[self.model.value]))
+        self.model.on_update(lambda _: self._choose_kind(MODEL_KINDS[self.model.value]))
         models.job_listeners.append(self._on_job)
         models.data.listeners.append(self._on_data)
         models.data.watch(models.folder_times, self.refresh_runs)  # a run trained or chosen elsewhere shows too
@@ -244,7 +245,7 @@ class TrainTab:
             self._values[self.kind.name] = {name: handle.value for name, handle in self.inputs.items()}
             self.kind = kind
             self._show_form()
-            self.use.label = USE[kind.name]
+            self.use.label = kind.use
             if self.models.job is None:  # no run's curves to keep: the chosen kind's empty axes
                 self._plot_for(kind)
         self.refresh_runs()
