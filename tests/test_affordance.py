@@ -10,7 +10,8 @@ import torch
 
 from hulc2_app.affordance.config import AffordanceConfig
 from hulc2_app.affordance.model import AffordanceNet, affordance_loss
-from hulc2_app.affordance.predict import AffordancePredictor, CheckpointError
+from hulc2_app.affordance.predict import AffordancePredictor
+from hulc2_app.training.checkpoint import CheckpointError
 
 TINY = AffordanceConfig(image_size=64, width=8)
 
@@ -86,7 +87,7 @@ def test_train_and_predict_from_the_command_line(recorded, tmp_path):
     report = json.loads(result.stdout)
     assert report["val_samples"] > 0 and report["val_pixel_error"] >= 0
     language = report["language"]
-    assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] >= 0
+    assert set(language["rates"]) == {"red", "blue"} and 0 <= language["rate"] <= 1 and language["frames"] > 0
     unseen = subprocess.run([sys.executable, "-m", "hulc2_app.cli", "evaluate", "affordance", "--checkpoint", str(out),
                              "--recordings", str(folder), "--unseen", "--no-language", "--json"],
                             capture_output=True, text=True, timeout=600)
@@ -112,15 +113,21 @@ def test_block_segmentation_finds_a_block_where_it_projects(physics_env):
     assert masks.any() and not (masks[0] & masks[1]).any()
 
 
-def test_a_checkpoint_from_another_version_is_refused(tmp_path):
-    (tmp_path / "config.json").write_text(json.dumps({"kind": "affordance", "format_version": 999}))
+@pytest.mark.parametrize("config, message", [
+    ({"kind": "affordance", "format_version": 999}, "written by another version .format 999"),
+    ({"format_version": 1}, "older version .its config.json names no model kind.; train the affordance model again"),
+    ({"kind": "policy", "format_version": 1}, "kind 'policy', not an affordance model; choose its run folder"),
+    ([1, 2], "holds no settings object"),
+])
+def test_a_checkpoint_of_another_version_or_kind_is_refused_saying_so(tmp_path, config, message):
+    (tmp_path / "config.json").write_text(json.dumps(config))
     (tmp_path / "model.pt").write_bytes(b"")
-    with pytest.raises(CheckpointError, match="another version"):
+    with pytest.raises(CheckpointError, match=message):
         AffordancePredictor(tmp_path, encoder=object())
 
 
 def test_random_shift_moves_the_label_with_the_image():
-    from hulc2_app.affordance.train import random_shift
+    from hulc2_app.training.augment import random_shift
 
     image = torch.zeros(4, 3, 32, 32)
     uv = torch.tensor([[10.0, 12.0]] * 4)
@@ -218,10 +225,12 @@ def test_validation_leaves_the_model_in_the_mode_it_came_in():
 
     data, embeddings = _toy_data(), {"open the drawer": np.zeros(384, np.float32)}
     model = AffordanceNet(TINY)
+    errors = []
     for mode in (False, True):
         model.train(mode)
-        errors = evaluate(model, data, data.val, embeddings, 1.0, 0.1)
-        assert model.training is mode and errors["val_pixel_error"] >= 0
+        errors.append(evaluate(model, data, data.val, embeddings, 1.0, 0.1))
+        assert model.training is mode
+    assert errors[0] == errors[1], "validation ran in another mode than eval"
     model.eval()
     before = {k: v.clone() for k, v in model.state_dict().items()}
     evaluate(model, data, data.val, embeddings, 1.0, 0.1)
@@ -256,7 +265,8 @@ def test_the_pixel_depth_head_learns_depth_from_where_the_object_is():
 def test_the_depth_is_read_at_the_argmax_unless_told_and_old_runs_still_load(tmp_path):
     from dataclasses import replace
 
-    from hulc2_app.affordance.runs import FORMAT_VERSION, save_weights
+    from hulc2_app.affordance.runs import FORMAT_VERSION
+    from hulc2_app.training.checkpoint import save_weights
 
     torch.manual_seed(0)
     model = AffordanceNet(TINY).eval()
@@ -322,9 +332,9 @@ def test_a_run_can_start_from_another_and_keep_its_encoder_frozen(tmp_path):
     from dataclasses import replace
 
     from hulc2_app.affordance.config import TrainConfig
-    from hulc2_app.affordance.runs import load_weights
     from hulc2_app.affordance.train import train
     from hulc2_app.policy.encoders import AffordanceReadout
+    from hulc2_app.training.checkpoint import load_weights
     from hulc2_app.training.settings import ConfigError
 
     data = _toy_data()

@@ -14,15 +14,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import viser
-from conftest import free_port, wait_for
+from helpers import free_port, wait_for
 
-from hulc2_app.agent import llm_planner
-from hulc2_app.agent.closed_loop import seeded_scene
-from hulc2_app.agent.llm_planner import LLMConfig, LLMError, LLMPlanner
-from hulc2_app.agent.plan_parser import PlanParseError, parse_plan
-from hulc2_app.agent.planner import Plan
-from hulc2_app.agent.protocol import KINDS
-from hulc2_app.agent.skills_api import STOP, SkillCall
+from hulc2_app.agent.kinds import AGENT_KINDS
+from hulc2_app.planning import llm as llm_planner
+from hulc2_app.planning.api import STOP, SkillCall
+from hulc2_app.planning.closed_loop import seeded_scene
+from hulc2_app.planning.llm import LLMConfig, LLMError, LLMPlanner
+from hulc2_app.planning.parser import PlanParseError, parse_plan
+from hulc2_app.planning.plan import Plan
 from hulc2_app.tasks.symbolic import symbolic_from_layout
 from hulc2_app.ui.plan_run import plan_text
 
@@ -219,7 +219,7 @@ class _SlowController:
     """The part of AgentController "Plan it" uses: plan() waits for the test to let each request answer."""
 
     def __init__(self) -> None:
-        self.kind = KINDS[0]
+        self.kind = next(iter(AGENT_KINDS))
         self.loop = SimpleNamespace(obs={"rgb_static": np.zeros((8, 8, 3), np.uint8)}, add_listener=lambda f: None)
         self.judge = SimpleNamespace(judge=self._no_judge)
         self.planned = None

@@ -12,18 +12,17 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from conftest import free_port
-from mcap.writer import Writer
+from helpers import free_port
+from helpers.recordings import crafted_recording
 from PIL import Image
 from viser._gui_handles import _parse_markdown
 
 from hulc2_app.affordance.predict import Prediction
-from hulc2_app.agent.planner import Plan
-from hulc2_app.agent.skills_api import Step
 from hulc2_app.annotate.store import Window
-from hulc2_app.record import schemas
+from hulc2_app.model_kinds import MODEL_KINDS
+from hulc2_app.planning.api import Step
+from hulc2_app.planning.plan import Plan
 from hulc2_app.record.reader import Recording
-from hulc2_app.record.recorder import Recorder
 from hulc2_app.training.run_folder import Run
 from hulc2_app.ui.affordance_tab import result_text
 from hulc2_app.ui.agent_tab import chain_table, models_text, plan_steps_table, plan_table, status_text
@@ -35,7 +34,6 @@ from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.plan_run import backend_text
 from hulc2_app.ui.recordings import contradictions
 from hulc2_app.ui.recordings_tab import summary_text, warning_text
-from hulc2_app.ui.train_job import KINDS
 from hulc2_app.ui.train_tab import data_job_text, folders_text, runs_markdown, training_text
 
 DEMO_AFFORDANCE = Path(__file__).parents[1] / "models" / "demo-affordance"
@@ -71,30 +69,6 @@ def assert_one_table(markdown: str) -> None:
     assert rows and len(cells) == 1, markdown
 
 
-def crafted_recording(folder: Path, name: str, env, frames: int = 3, events: tuple[bytes, ...] = (),
-                      drop: tuple[str, ...] = (), **metadata: str) -> Path:
-    """A recording written by the app's recorder as a file edited or made elsewhere could be: `metadata` put over
-    the hulc2_app metadata the recorder writes, `events` as raw /events messages, no messages on the `drop` topics."""
-    add_metadata, add = Writer.add_metadata, Recorder._add
-
-    def edited_metadata(writer, key: str, data: dict) -> None:
-        add_metadata(writer, key, {**data, **metadata} if key == schemas.METADATA_NAME else data)
-
-    def kept(recorder, topic: str, log_time: int, data: bytes) -> None:
-        if topic not in drop:
-            add(recorder, topic, log_time, data)
-
-    obs = {**env.reset(), "rgb_static": np.zeros((200, 200, 3), np.uint8), "rgb_gripper": np.zeros((84, 84, 3), np.uint8)}
-    with mock.patch.object(Writer, "add_metadata", edited_metadata), mock.patch.object(Recorder, "_add", kept):
-        recorder = Recorder(folder, source="scripted", scene_hash=env.scene_hash, control_hz=15.0,
-                            calibrations=env.camera_calibrations(), name=name)
-        for _ in range(frames):
-            recorder.write(obs, np.zeros(7), np.zeros(7), env.camera_calibrations(), env.tcp_pose())
-        for data in events:
-            add(recorder, schemas.EVENTS, recorder.start_ns, data)
-        return recorder.close()
-
-
 # ---------------------------------------------------------------- the builders
 def test_a_recordings_summary_and_its_warnings_show_file_and_store_text_as_text(physics_env, tmp_path, hostile):
     path = crafted_recording(tmp_path, "hostile", physics_env, recording_id=hostile)
@@ -117,7 +91,7 @@ def test_the_data_panel_shows_file_names_and_tasks_as_text(hostile):
 
 
 def test_the_runs_table_shows_run_folders_and_their_files_as_text(hostile):
-    kind = KINDS["affordance"]
+    kind = MODEL_KINDS["affordance"]
     figures = {"val_pixel_error": hostile, "val_depth_error_m": 0.01, "score": float("nan"), "epoch": hostile}
     runs = [Run(hostile, Path(hostile), 2.0, figures, [figures], problem=hostile),
             Run("good", Path("good"), 1.0, {"val_pixel_error": 3.0, "val_depth_error_m": 0.02, "score": 0.5, "epoch": 2})]
@@ -133,7 +107,7 @@ def test_the_train_tabs_lines_show_jobs_and_folders_as_text(hostile):
     done = DataJob("Extract labels", state="done", result={"labelled_frames": 3, "windows": 1, "saved": f"/x/{hostile}"})
     for job in (failed, running, done):
         assert_inert(data_job_text(job))
-    job = mock.Mock(kind=KINDS["policy"], state="failed", progress=0.5, evals=[], error=hostile)
+    job = mock.Mock(kind=MODEL_KINDS["policy"], state="failed", progress=0.5, evals=[], error=hostile)
     job.name = hostile
     assert_inert(training_text(job))
     assert_inert(folders_text(Path(hostile), 3, Path(hostile)))

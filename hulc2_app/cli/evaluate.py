@@ -8,42 +8,18 @@ import json
 import sys
 from pathlib import Path
 
-from hulc2_app.agent.protocol import CHECKPOINTS, KINDS
-from hulc2_app.cli.common import AddCommand, UsageError, say
-from hulc2_app.cli.plan import llm_arguments
+from hulc2_app.agent.kinds import AGENT_KINDS, kinds_help
+from hulc2_app.cli.common import AddCommand, UsageError, agent_checkpoints, llm_arguments, llm_config, loop_config, say
 from hulc2_app.config import FOLDERS
+from hulc2_app.policy.config import MAX_STEPS
 
 MAX_RESULT_BYTES = 200_000_000
-
-
-def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | None:
-    """The chosen checkpoint, else the active one of its kind in models (the Train tab's choice)."""
-    if what not in CHECKPOINTS[kind]:
-        return None
-    if chosen:
-        return chosen
-    if what == "affordance":
-        from hulc2_app.affordance.runs import active_run as active
-    else:
-        from hulc2_app.policy.runs import active_policy as active
-    run = active(models)
-    if run is None:
-        raise UsageError(f"the {kind} agent needs a {what} model and {models} has no usable one; train one "
-                         f"(`train {what}`) or name one with --{what}")
-    return str(run.path)
-
-
-def agent_checkpoints(kind: str, args: argparse.Namespace) -> tuple[str | None, str | None]:
-    """(affordance, policy) for the agent kind from --affordance/--policy, else the active ones in --models."""
-    return (_checkpoint(kind, "affordance", args.affordance, args.models),
-            _checkpoint(kind, "policy", args.policy, args.models))
 
 
 def _abstract(args: argparse.Namespace) -> dict:
     """`eval --abstract FILE`: each agent on the abstract instructions, planned and run in closed loop."""
     from tqdm import tqdm
 
-    from hulc2_app.cli.plan import llm_config, loop_config
     from hulc2_app.evaluate.abstract import read_cases, run_abstract
 
     cases = read_cases(args.abstract)
@@ -135,10 +111,8 @@ def add_commands(add: AddCommand) -> None:
     """Register this group's commands and their arguments."""
     p = add("eval", "CALVIN's long-horizon benchmark on our table: seeded chains of 5 subtasks, each in a held-out "
                     "wording, judged by the oracle, the chain ending at its first failure", _eval)
-    p.add_argument("--agent", nargs="+", choices=KINDS, default=["hulc2"],
-                   help="hulc2: affordance + model-based approach + policy (HULC++); hulc: the policy alone; expert: "
-                        "the scripted skills (the ceiling); approach: the model-based approach alone. Several run "
-                        "on the same chains")
+    p.add_argument("--agent", nargs="+", choices=tuple(AGENT_KINDS), default=["hulc2"],
+                   help=kinds_help() + ". Several run on the same chains")
     p.add_argument("--chains", type=int, default=100)
     p.add_argument("--seed", type=int, default=0, help="chooses the chains' layouts and tasks, and the agents' draws")
     p.add_argument("--models", default=FOLDERS.models, help="where the active checkpoints are")
@@ -146,7 +120,7 @@ def add_commands(add: AddCommand) -> None:
     p.add_argument("--policy", help="policy run (default: the active one in --models)")
     p.add_argument("--paraphrases", help="JSON object: task name -> list of instructions, one drawn per subtask "
                                          "(default: each task's held-out paraphrase)")
-    p.add_argument("--max-steps", type=int, default=180, help="steps per subtask after the model-based approach")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="steps per subtask after the model-based approach")
     p.add_argument("--workers", type=int, default=1, help="processes, one chain at a time each (same result as 1)")
     p.add_argument("--record", help="folder: each chain written as a recording (opens in the Recordings tab)")
     p.add_argument("--report", help="write the chart and tables to this .html or .md file")

@@ -10,10 +10,10 @@ docs/experiments.md has the probes that chose it over random weights and the aff
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 import torch
@@ -21,18 +21,20 @@ from torch import nn
 from torch.nn import functional as F
 
 from hulc2_app.affordance.preprocess import preprocess
-from hulc2_app.affordance.runs import load_weights, save_weights
-from hulc2_app.affordance.train import random_shift
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.config import GripperEncoderConfig, GripperTrainConfig
 from hulc2_app.record.cache import CachedRecording
 from hulc2_app.record.features import encoder_key
 from hulc2_app.sim import layout
 from hulc2_app.sim.rotations import euler_to_mat
+from hulc2_app.training.augment import random_shift
+from hulc2_app.training.checkpoint import CheckpointError, check_kept, check_weights, kept_figure, load_weights
 from hulc2_app.training.device import choose_device, seed_everything
 from hulc2_app.training.events import EventLog
-from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunFolder, read_run_config
-from hulc2_app.training.schedule import Budget, cosine_lr
+from hulc2_app.training.fit import Validations, set_lr
+from hulc2_app.training.model_kind import Metric, ModelKind
+from hulc2_app.training.run_folder import CONFIG, WEIGHTS, RunFolder, RunKind, read_run_config
+from hulc2_app.training.schedule import Budget
 
 GRIPPER_KIND = "gripper_encoder"
 FORMAT_VERSION = 1
@@ -155,12 +157,12 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
     mean_t, std_t = torch.from_numpy(mean).to(device), torch.from_numpy(std).to(device)
     budget = Budget(config.steps, config.minutes)
     weights_per_recording = np.array(split, float) / sum(split)
+    validations = Validations(run, events, budget, model, "val_loss")
     losses = []
     try:
         for step in range(1, config.steps + 1):
             model.train()
-            for group in optimiser.param_groups:
-                group["lr"] = cosine_lr(config.lr, 0.05, budget.progress(step - 1))
+            set_lr(optimiser, config.lr, config.lr_floor, budget.progress(step - 1))
             which = rng.choice(len(caches), size=config.batch_size, p=weights_per_recording)
             index = np.array([rng.integers(0, split[k]) for k in which])
             image, target, weight = _batch(frames, which, index, device)
@@ -174,11 +176,9 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
             done = step == config.steps or budget.progress(step) >= 1.0
             events.step(step, config.steps, 1, budget.progress(step), budget.elapsed_s, loss=losses[-1])
             if step % config.eval_every_steps == 0 or done:
-                metrics = {"step": step, "train_loss": float(np.mean(losses)),
-                           **_validate(model, frames, split, mean_t, std_t, device), "elapsed_s": budget.elapsed_s}
+                validations({"step": step, "train_loss": float(np.mean(losses))},
+                            lambda: _validate(model, frames, split, mean_t, std_t, device))
                 losses = []
-                run.evaluated(metrics, "val_loss", lambda path: save_weights(model, path))
-                events.evaluation(metrics)
             if done:
                 break
     finally:
@@ -229,3 +229,35 @@ def _validate(model: GripperNet, frames: list, split: list[int], mean: torch.Ten
 
 
 # --------------------------------------------------------------------------------------------- together
+
+
+def check_gripper_run(folder: str | Path) -> dict:
+    """A gripper encoder run's config, checked to build and its weights to fit (EncoderError saying why not)."""
+    meta = read_gripper_config(folder)
+    try:
+        with torch.device("meta"):
+            model = GripperNet(GripperEncoderConfig(**meta["model"]))
+        check_weights(model, Path(folder) / WEIGHTS)
+        check_kept(folder, ("val_loss",))  # the block error is NaN where no block came near
+    except (KeyError, TypeError, ValueError) as exc:
+        raise EncoderError(f"{Path(folder) / CONFIG} describes an encoder this version cannot build ({exc}); train "
+                           "the gripper encoder again") from None
+    except CheckpointError as exc:
+        raise EncoderError(str(exc)) from None
+    return meta
+
+
+def _summary(best: dict) -> str:
+    """A kept validation in words: the loss and the nearest block's error in the hand's frame."""
+    return f"{kept_figure(best, 'val_loss')} loss  {kept_figure(best, 'val_near_block_error_cm')} cm to the nearest block"
+
+
+def gripper_configs(values: Mapping[str, Any]) -> GripperTrainConfig:
+    """The training config for settings given by field name (the command line's or the Train tab's form's)."""
+    return GripperTrainConfig(**values)
+
+
+GRIPPER_RUNS = RunKind(GRIPPER_KIND, check_gripper_run, EncoderError, _summary, score="val_loss")
+_LOSS, _NEAR = Metric("val_loss", "loss", ""), Metric("val_near_block_error_cm", "nearest block", "cm")
+MODEL = ModelKind(GRIPPER_KIND, "gripper-encoder", GRIPPER_RUNS, "Use for policy training", (GripperTrainConfig,),
+                  gripper_configs, (_LOSS, _NEAR), (_LOSS, _NEAR), axis="step")

@@ -17,11 +17,12 @@ import threading
 import numpy as np
 import viser
 
-from hulc2_app.agent.closed_loop import LoopConfig
-from hulc2_app.agent.planner import BACKENDS, Plan
-from hulc2_app.agent.protocol import KINDS
+from hulc2_app.agent.kinds import AGENT_KINDS
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import clean_instruction
+from hulc2_app.planning.closed_loop import LoopConfig
+from hulc2_app.planning.factory import BACKENDS
+from hulc2_app.planning.plan import Plan
 from hulc2_app.tasks.catalog import CATALOG
 from hulc2_app.training.settings import form_items
 from hulc2_app.ui.agent import AgentController
@@ -152,7 +153,7 @@ class AgentTab:
     def __init__(self, server: viser.ViserServer, controller: AgentController) -> None:
         self.server = server
         self.controller = controller
-        self.kind = server.gui.add_dropdown("Agent", options=KINDS, initial_value=controller.kind)
+        self.kind = server.gui.add_dropdown("Agent", options=tuple(AGENT_KINDS), initial_value=controller.kind)
         self.kind.on_update(lambda event: self._set_kind(event.client))
         self.models = server.gui.add_markdown("")
         self.text = server.gui.add_text("Instruction", initial_value="lift the red block from the table")
@@ -167,6 +168,11 @@ class AgentTab:
         run.on_click(lambda event: self._run(event.client))
         stop = server.gui.add_button("Stop", color="red")
         stop.on_click(lambda event: self.controller.stop())
+        # what a run shows, right under its buttons: where the eye is while the agent acts
+        self.status = server.gui.add_markdown("")
+        self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
+        self.chain = server.gui.add_markdown("")
+        self.plan = server.gui.add_markdown("")
         with server.gui.add_folder("Chain"):
             self.seed = server.gui.add_number("Chain seed", initial_value=0, step=1)
             chain = server.gui.add_button("Run a chain")
@@ -185,10 +191,6 @@ class AgentTab:
             self.loop_fields = {item: add_form_field(server, item) for item in form_items(LoopConfig)}
             run_plan = server.gui.add_button("Run plan", color="green")
             run_plan.on_click(lambda event: self._later(self._run_plan, event.client))
-        self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
-        self.status = server.gui.add_markdown("")
-        self.chain = server.gui.add_markdown("")
-        self.plan = server.gui.add_markdown("")
         self.marker = server.scene.add_icosphere("/agent/prediction", radius=0.015, color=PREDICTION_COLOR,
                                                  visible=False)
         self.target_marker = server.scene.add_icosphere("/agent/target", radius=0.008, color=TARGET_COLOR,
