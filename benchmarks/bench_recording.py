@@ -16,8 +16,9 @@ import numpy as np  # noqa: E402
 
 from hulc2_app.record.cache import CacheConfig, build_cache, resize_image  # noqa: E402
 from hulc2_app.record.collect import collect  # noqa: E402
-from hulc2_app.record.reader import Recording, inspect  # noqa: E402
+from hulc2_app.record.reader import Recording  # noqa: E402
 from hulc2_app.record.session import EnvRecording  # noqa: E402
+from hulc2_app.record.summary import inspect
 from hulc2_app.sim.env import PlayTableEnv  # noqa: E402
 from hulc2_app.tasks.play import scripted_play  # noqa: E402
 

@@ -18,9 +18,10 @@ from hulc2_app.annotate.auto import auto_annotate, scan
 from hulc2_app.annotate.labels import extract_all
 from hulc2_app.annotate.store import AnnotationError, AnnotationStore
 from hulc2_app.cli import main
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.schemas import EVENTS, METADATA_NAME, ROBOT_OBS
 from hulc2_app.record.session import EnvRecording
+from hulc2_app.record.summary import inspect
 
 TINY_FRAMES = 20
 ESCAPE = "../" * 30 + "etc/passwd"  # more `..` than any folder is deep: /etc/passwd

@@ -7,7 +7,7 @@ from helpers import wait_for
 
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.language import MAX_INSTRUCTION
-from hulc2_app.record.reader import inspect
+from hulc2_app.record.summary import inspect
 from hulc2_app.ui.controller import AppController, UserError
 
 

@@ -17,8 +17,9 @@ from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import FOLDERS
 from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.session import EnvRecording
+from hulc2_app.record.summary import inspect
 from hulc2_app.tasks.play import scripted_play
 from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.controller import AppController, UserError

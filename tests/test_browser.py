@@ -18,7 +18,7 @@ from helpers import free_port, wait_for
 from helpers.browser import served_app, shot
 from helpers.policy_data import tiny_policy
 
-from hulc2_app.record.reader import inspect
+from hulc2_app.record.summary import inspect
 from hulc2_app.sim.rotations import quat_to_mat
 from hulc2_app.ui.app import App, ServeConfig
 
@@ -90,7 +90,7 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     instruction = page.locator("label:text-is('Instruction')").locator("xpath=ancestor::div[.//input][1]//input")
     instruction.fill("close the gripper while moving forward")
     instruction.press("Enter")
-    wait_for(lambda: app.recordings.text.value == "close the gripper while moving forward", what="the text field")
+    wait_for(lambda: app.recordings.editor.text.value == "close the gripper while moving forward", what="the text field")
     page.get_by_role("button", name="Save annotation").click()
     # Motion only: the oracle sees no task in the window, so the save waits for a confirmation.
     page.get_by_text("The oracle sees no task done").wait_for(timeout=10000)
@@ -107,7 +107,7 @@ def test_teleop_record_and_annotate_in_a_real_browser(app, browser, tmp_path):
     # Bad input: a notification, no crash, nothing stored.
     instruction.fill("   ")
     instruction.press("Enter")
-    wait_for(lambda: app.recordings.text.value.strip() == "", what="the emptied text field")
+    wait_for(lambda: app.recordings.editor.text.value.strip() == "", what="the emptied text field")
     page.get_by_role("button", name="Save annotation").click()
     page.get_by_text("the instruction is empty").wait_for(timeout=10000)
     assert len(app.controller.store.windows()) == 1

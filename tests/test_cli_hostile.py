@@ -74,12 +74,12 @@ def test_a_file_name_with_escapes_is_shown_not_obeyed(tmp_path, capsys):
     PermissionError(13, "Permission denied", f"some{ESCAPES}.mcap"),
 ])
 def test_an_error_quoting_a_file_is_shown_not_obeyed(error, monkeypatch, capsys, tmp_path):
-    from hulc2_app.record import reader
+    from hulc2_app.record import summary
 
     def hostile(path, verify=False):
         raise error
 
-    monkeypatch.setattr(reader, "inspect", hostile)
+    monkeypatch.setattr(summary, "inspect", hostile)
     (tmp_path / "some.mcap").write_bytes(b"")
     assert main(["info", str(tmp_path / "some.mcap")]) in (1, 2)
     err = capsys.readouterr().err

@@ -9,9 +9,9 @@ from pathlib import Path
 
 from helpers import wait_for
 
-from hulc2_app.record.reader import inspect
 from hulc2_app.record.recovery import recover
 from hulc2_app.record.schemas import FINAL_SUFFIX, PART_SUFFIX
+from hulc2_app.record.summary import inspect
 
 
 def test_collect_with_two_workers_writes_one_valid_file_each(tmp_path):

@@ -20,11 +20,12 @@ from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Me
 from mcap.writer import CompressionType, Writer
 
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.recovery import recover, recover_all
 from hulc2_app.record.salvage import MAGIC, MAX_CHUNK_BYTES, Damage, walk_file
 from hulc2_app.record.session import EnvRecording
+from hulc2_app.record.summary import inspect
 from hulc2_app.tasks.play import scripted_play
 
 FRAMES = 150  # ten chunks of 15 frames
@@ -129,7 +130,7 @@ def _run_child(code: str, *args: str) -> dict:
 # recovery) and how long each took.
 _LOOK_AT_EVERY_FILE = """
 from pathlib import Path
-from hulc2_app.record.reader import inspect
+from hulc2_app.record.summary import inspect
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.recovery import recover, recover_all
 from hulc2_app.record.salvage import Damage, walk_file
@@ -190,7 +191,8 @@ def test_decompression_bombs_are_damage_not_memory(finished, tmp_path):
 
 _OPEN_FINISHED = """
 from pathlib import Path
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
+from hulc2_app.record.summary import inspect
 from hulc2_app.record.recorder import RecordingError
 out = {}
 for path in sorted(Path(sys.argv[1]).glob('*.mcap')):
@@ -254,7 +256,7 @@ def _fake_headers(size: int) -> bytes:
 
 
 _TIME_ONE_FILE = """
-from hulc2_app.record.reader import inspect
+from hulc2_app.record.summary import inspect
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.recovery import recover
 from hulc2_app.record.salvage import walk_file

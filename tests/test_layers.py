@@ -98,3 +98,14 @@ def test_the_checks_see_an_upward_import(tmp_path):
     source = tmp_path / "probe.py"
     source.write_text("def f():\n    from hulc2_app.ui.app import App\n    import hulc2_app.cli\n")
     assert _imports(source, _modules()) == {"hulc2_app.ui.app", "hulc2_app.cli"}
+
+
+MAX_LINES = 400  # one concept a module: past this it usually holds two
+LONG_FOR_NOW = {"hulc2_app/ui/agent.py": "the agent's run becomes a session of the acting layer, the controller thinner"}
+
+
+def test_no_module_grows_past_one_concept():
+    root = PACKAGE.parent
+    long = {str(path.relative_to(root)): n for path in PACKAGE.rglob("*.py")
+            if (n := len(path.read_text().splitlines())) > MAX_LINES}
+    assert set(long) <= set(LONG_FOR_NOW), f"split these (lines): { {k: v for k, v in long.items() if k not in LONG_FOR_NOW} }"

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.recovery import recover, recover_all
 from hulc2_app.record.session import EnvRecording
+from hulc2_app.record.summary import inspect
 from hulc2_app.tasks.play import scripted_play
 
 ROOT = Path(__file__).resolve().parents[1]

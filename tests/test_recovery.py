@@ -15,10 +15,11 @@ import pytest
 from helpers.recordings import chunk_offsets, flipped
 
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError, try_lock
 from hulc2_app.record.recovery import ORIGINALS, finish_interrupted, recover, recover_all
 from hulc2_app.record.session import EnvRecording
+from hulc2_app.record.summary import inspect
 from hulc2_app.tasks.play import scripted_play
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ from PIL import Image
 from viser._gui_handles import _parse_markdown
 
 from hulc2_app.affordance.predict import Prediction
-from hulc2_app.annotate.store import Window
+from hulc2_app.annotate.rows import Window
 from hulc2_app.model_kinds import MODEL_KINDS
 from hulc2_app.planning.api import Step
 from hulc2_app.planning.plan import Plan
@@ -26,6 +26,7 @@ from hulc2_app.record.reader import Recording
 from hulc2_app.training.run_folder import Run
 from hulc2_app.ui.affordance_tab import result_text
 from hulc2_app.ui.agent_tab import chain_table, models_text, plan_steps_table, plan_table, status_text
+from hulc2_app.ui.annotation_editor import warning_text
 from hulc2_app.ui.app import App, ServeConfig
 from hulc2_app.ui.controller import AffordanceView
 from hulc2_app.ui.data_jobs import DataJob
@@ -33,7 +34,7 @@ from hulc2_app.ui.data_panel import DataSummary, data_markdown
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.plan_run import backend_text
 from hulc2_app.ui.recordings import contradictions
-from hulc2_app.ui.recordings_tab import summary_text, warning_text
+from hulc2_app.ui.recordings_tab import summary_text
 from hulc2_app.ui.train_tab import data_job_text, folders_text, runs_markdown, training_text
 
 DEMO_AFFORDANCE = Path(__file__).parents[1] / "models" / "demo-affordance"

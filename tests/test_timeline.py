@@ -77,7 +77,7 @@ def test_a_mark_of_one_frame_stays_visible_on_a_long_recording():
 
 
 def test_contradictions_say_what_disagrees_and_what_to_do():
-    from hulc2_app.annotate.store import Window
+    from hulc2_app.annotate.rows import Window
     from hulc2_app.ui.judge import Judgement
 
     other = Window(7, "rec", 100, 160, "open the drawer", None, "human", 0.0, 0.0)

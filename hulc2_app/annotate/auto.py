@@ -31,11 +31,13 @@ from typing import TextIO
 
 import numpy as np
 
-from hulc2_app.annotate.store import AnnotationError, AnnotationStore, outside_problem
+from hulc2_app.annotate.rows import outside_problem
+from hulc2_app.annotate.store import AnnotationError, AnnotationStore
 from hulc2_app.config import DATA, SimConfig
-from hulc2_app.record.reader import Recording, RecordingSummary, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
 from hulc2_app.record.schemas import FINAL_SUFFIX
+from hulc2_app.record.summary import RecordingSummary, inspect
 from hulc2_app.wording import plural
 
 CALVIN_FRACTION = DATA.annotate_fraction

@@ -21,17 +21,25 @@ import os
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from hulc2_app.annotate.rows import (
+    SOURCES,
+    Window,
+    found_path,
+    is_whole,
+    outside_problem,
+    recording_name,
+    shown_value,
+    window_problem,
+)
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.files import file_key, symlink_loop
+from hulc2_app.files import file_key
 from hulc2_app.language import clean_instruction
 from hulc2_app.untrusted import terminal_text, text_problem
 
-SOURCES = ("human", "auto")
 SCHEMA_VERSION = 1  # 1: recording paths relative to the database's folder
 # SQLite's primary error codes that say the file cannot be reached or written now, not that its content is bad.
 _NOT_THE_CONTENT = {sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED, sqlite3.SQLITE_PERM, sqlite3.SQLITE_READONLY,
@@ -71,92 +79,6 @@ class StoreError(AnnotationError):
     the file and what to do. An AnnotationError, so whatever reports refused annotations reports it too."""
 
 
-def _what(value: object) -> str:
-    """A stored value that does not belong in its column, as a message shows it: its kind, and its text or number
-    escaped (never raw bytes or control characters)."""
-    if value is None:
-        return "empty (NULL)"
-    if isinstance(value, bytes):
-        return f"{len(value)} bytes (a BLOB)"
-    if isinstance(value, str):
-        return f'the text "{terminal_text(value)}"'
-    return f"the number {value}"
-
-
-def _recording_name(value: object) -> str:
-    """A recording id read from a row, as a message names it."""
-    return terminal_text(value) if isinstance(value, str) else _what(value)
-
-
-def _whole(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def outside_problem(path: Path, folder: Path) -> str | None:
-    """Why path is not one of folder's files (None if it is), as what it is instead: a path out of the folder (`..`,
-    an absolute path elsewhere), a symlink loop, a name no file can have. A path read from a file (a store row) can
-    name any file on the machine; only a path that lies inside the folder is opened. The check is on the path as
-    written, not where links lead: a link the user put into the folder (recordings kept on another disk) is theirs."""
-    if "\x00" in str(path):
-        return "a name with a NUL character, which no file can have"
-    if symlink_loop(path):
-        return "a symlink loop (the link leads back to itself), not a file; remove the link"
-    written, home = Path(os.path.abspath(path)), Path(os.path.abspath(folder))
-    if not written.is_relative_to(home):
-        return (f"a path outside {terminal_text(home)} (it names {terminal_text(written)}): only files inside the "
-                "folder are opened")
-    return None
-
-
-def _found(stored: str, folder: Path) -> Path:
-    """Where a version-0 store's recording is now: its path as stored (relative to the working folder then),
-    else a file of that name beside the database (the folder was moved), else the stored path unchanged."""
-    path = Path(stored)
-    if not path.exists() and (folder / path.name).exists():
-        return folder / path.name
-    return path
-
-
-@dataclass(frozen=True)
-class Window:
-    """A language-annotated window: frames start_frame..end_frame inclusive."""
-
-    id: int
-    recording_id: str
-    start_frame: int
-    end_frame: int
-    text: str
-    task: str | None
-    source: str
-    created: float
-    updated: float
-
-    @property
-    def length(self) -> int:
-        return self.end_frame - self.start_frame + 1
-
-
-def _window_problem(row: tuple) -> str | None:
-    """What in a windows row (as _WINDOW_COLUMNS lists them) cannot be a window's, None if it is a window."""
-    _, recording_id, start, end, text, task, source, created, updated = row
-    if not isinstance(recording_id, str):
-        return f"its recording is {_what(recording_id)}, not a recording id"
-    for name, frame in (("start", start), ("end", end)):
-        if not _whole(frame):
-            return f"its {name} frame is {_what(frame)}, not a frame number"
-    if not 0 <= start < end:
-        return f"its frames {start}..{end} are not a window (from frame 0 on, start before end)"
-    if not isinstance(text, str):
-        return f"its text is {_what(text)}, not text"
-    if task is not None and not isinstance(task, str):
-        return f"its task is {_what(task)}, not a task name"
-    if source not in SOURCES:
-        return f"its source is {_what(source)}, not one of {', '.join(SOURCES)}"
-    if not all(isinstance(t, int | float) and not isinstance(t, bool) for t in (created, updated)):
-        return f"its times are {_what(created)} and {_what(updated)}, not times"
-    return None
-
-
 class AnnotationStore:
     """recordings/annotations.sqlite3 (or any path)."""
 
@@ -185,7 +107,7 @@ class AnnotationStore:
             if conn.execute("PRAGMA user_version").fetchone()[0] < SCHEMA_VERSION:
                 for recording_id, stored in conn.execute("SELECT id, path FROM recordings").fetchall():
                     conn.execute("UPDATE recordings SET path=? WHERE id=?",
-                                 (self._relative(_found(stored, self.path.parent)), recording_id))
+                                 (self._relative(found_path(stored, self.path.parent)), recording_id))
                 conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
             conn.execute("COMMIT")
         except BaseException:
@@ -257,13 +179,13 @@ class AnnotationStore:
         """What in a recordings row (as _RECORDING_COLUMNS lists them) cannot be a recording's, None if it is one."""
         _, recording_id, path, frames, control_hz = row
         if not isinstance(recording_id, str):
-            return f"its id is {_what(recording_id)}, not text"
+            return f"its id is {shown_value(recording_id)}, not text"
         if not isinstance(path, str):
-            return f"its path is {_what(path)}, not a path"
-        if not _whole(frames) or frames < 0:
-            return f"its frame count is {_what(frames)}, not a number of frames"
+            return f"its path is {shown_value(path)}, not a path"
+        if not is_whole(frames) or frames < 0:
+            return f"its frame count is {shown_value(frames)}, not a number of frames"
         if not isinstance(control_hz, int | float) or not 0 < control_hz < math.inf:
-            return f"its control rate is {_what(control_hz)}, not a rate in Hz"
+            return f"its control rate is {shown_value(control_hz)}, not a rate in Hz"
         # the stored path is the database folder's: it may only name a file in that folder
         problem = outside_problem(self.path.parent / path, self.path.parent)
         return None if problem is None else f'its path "{terminal_text(path)}" is {problem}'
@@ -282,9 +204,9 @@ class AnnotationStore:
                 name = f"recording {terminal_text(row[1])}" if isinstance(row[1], str) else f"recording row {row[0]}"
                 out.append(f"{name} in {self.path}: {problem}; {fix}")
         for row in windows:
-            problem = _window_problem(row)
+            problem = window_problem(row)
             if problem is not None:
-                out.append(f"annotation {row[0]} (recording {_recording_name(row[1])}) in {self.path}: {problem}; {fix}")
+                out.append(f"annotation {row[0]} (recording {recording_name(row[1])}) in {self.path}: {problem}; {fix}")
         return out
 
     # ---------------------------------------------------------------- windows
@@ -295,8 +217,8 @@ class AnnotationStore:
         if row is None:
             raise AnnotationError(f"unknown recording {recording_id!r}: open or register it before annotating")
         frames = row[0]
-        if not _whole(frames):
-            raise AnnotationError(f"recording {recording_id!r} in {self.path} has a frame count of {_what(frames)}; "
+        if not is_whole(frames):
+            raise AnnotationError(f"recording {recording_id!r} in {self.path} has a frame count of {shown_value(frames)}; "
                                   "open it again to register it anew")
         if not (isinstance(start, int | np.integer) and isinstance(end, int | np.integer)):
             raise AnnotationError("start and end must be whole frame numbers")
@@ -347,7 +269,7 @@ class AnnotationStore:
         row = conn.execute(f"SELECT {_WINDOW_COLUMNS} FROM windows WHERE id = ?", (window_id,)).fetchone()
         if row is None:
             raise AnnotationError(f"there is no annotation with id {window_id} (deleted?)")
-        problem = _window_problem(row)
+        problem = window_problem(row)
         if problem is not None:
             raise AnnotationError(f"annotation {window_id} in {self.path} cannot be read: {problem}; delete it and "
                                   "annotate the window again")
@@ -395,7 +317,7 @@ class AnnotationStore:
             query += " WHERE " + " AND ".join(conditions)
         with self._connect() as conn:
             rows = conn.execute(query + " ORDER BY recording_id, start_frame, id", args).fetchall()
-        return [Window(*r) for r in rows if _window_problem(r) is None]
+        return [Window(*r) for r in rows if window_problem(r) is None]
 
     # ---------------------------------------------------------------- statistics and export
     def coverage(self, recording_id: str | None = None, tasks: Iterable[str] = ()) -> dict:

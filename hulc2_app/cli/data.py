@@ -33,7 +33,7 @@ def _collect(args: argparse.Namespace) -> dict:
 def _check_path(path: str) -> None:
     """UsageError naming what the path really is when it is neither a folder nor a file to read (missing, a symlink
     loop, a broken link), rather than "does not exist" for all of them."""
-    from hulc2_app.record.reader import path_problem
+    from hulc2_app.record.summary import path_problem
 
     problem = None if os.path.isdir(path) else path_problem(Path(path))
     if problem is not None:
@@ -41,7 +41,7 @@ def _check_path(path: str) -> None:
 
 
 def _info(args: argparse.Namespace) -> dict:
-    from hulc2_app.record.reader import inspect
+    from hulc2_app.record.summary import inspect
 
     _check_path(args.path)
     return inspect(args.path, verify=True).to_dict()

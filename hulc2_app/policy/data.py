@@ -23,7 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hulc2_app.annotate.store import Window
+from hulc2_app.annotate.rows import Window
 from hulc2_app.errors import Hulc2Error
 from hulc2_app.policy.config import PolicyConfig
 from hulc2_app.record.cache import CacheConfig, CachedRecording, CacheError, build_cache

@@ -35,9 +35,10 @@ from PIL import Image
 
 from hulc2_app.config import DATA
 from hulc2_app.errors import Hulc2Error
-from hulc2_app.record.reader import Recording, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError, try_lock
 from hulc2_app.record.schemas import FINAL_SUFFIX
+from hulc2_app.record.summary import inspect
 
 CACHE_VERSION = 2  # 2: folders named <stem>-<recording key>-<settings key>, kept per settings
 MIN_SIZE, MAX_SIZE = 8, 512  # pixels; the models train at 32..512 (`train affordance --size`)

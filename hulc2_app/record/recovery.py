@@ -25,9 +25,9 @@ from mcap.writer import CompressionType, Writer
 
 from hulc2_app import __version__
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import inspect, metadata_problem, path_problem, timing
 from hulc2_app.record.recorder import RecordConfig, RecordingError, frame_at, register_channels, try_lock
 from hulc2_app.record.salvage import MAGIC, Damage, walk_file
+from hulc2_app.record.summary import inspect, metadata_problem, path_problem, timing
 
 ORIGINALS = "originals"
 

@@ -17,8 +17,8 @@ import numpy as np
 from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import DATA, FOLDERS
 from hulc2_app.files import file_key
-from hulc2_app.record.reader import RecordingSummary, inspect
 from hulc2_app.record.schemas import FINAL_SUFFIX
+from hulc2_app.record.summary import RecordingSummary, inspect
 from hulc2_app.untrusted import markdown_text
 from hulc2_app.wording import duration, percent, plural
 

@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hulc2_app.annotate.store import AnnotationStore, Window
+from hulc2_app.annotate.rows import Window
+from hulc2_app.annotate.store import AnnotationStore
 from hulc2_app.config import SimConfig
 from hulc2_app.files import file_key
 from hulc2_app.language import clean_instruction
 from hulc2_app.record import schemas
-from hulc2_app.record.reader import Recording, RecordingSummary, inspect
+from hulc2_app.record.reader import Recording
 from hulc2_app.record.recorder import RecordingError
+from hulc2_app.record.summary import RecordingSummary, inspect
 from hulc2_app.sim.env import PlayTableEnv
 from hulc2_app.sim.observation import Frame
 from hulc2_app.ui.errors import UserError
