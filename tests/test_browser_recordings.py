@@ -130,7 +130,7 @@ def test_the_timeline_shows_the_tasks_and_a_zoomed_window(setup):
     tab = app.recordings
     n = len(app.controller.recordings.opened)
     name, start, end = spans[1]
-    strip = tab.timeline.image
+    strip = tab.review.timeline.image
     column = timeline.frame_column((start + end) // 2, 0, n)
     top, bottom = timeline._ROWS["tasks"]
     assert (strip[top:bottom, column] == timeline.rgb(GREEN)).all(), "the second task's span in the task row"
@@ -142,8 +142,8 @@ def test_the_timeline_shows_the_tasks_and_a_zoomed_window(setup):
     page.get_by_text("gripper closed").wait_for(timeout=5000)
 
     # A 16-frame window is under a quarter of the recording: the zoomed strip shows it over most of its width.
-    assert not tab.zoom.visible, "the default 48 frames are no short window here"
-    tab.window.value = (40, 55)
+    assert not tab.review.zoom.visible, "the default 48 frames are no short window here"
+    tab.editor.window.value = (40, 55)
     zoomed = _image(page, "window, frames 36-59")
     assert _near(_row_of(zoomed, "window"), timeline.SELECTED).mean() > 0.5
 
@@ -152,22 +152,22 @@ def test_scrubbing_shows_the_recorded_scene_and_leaves_the_live_sim_alone(setup)
     app, page, spans = setup
     tab, view = app.recordings, app.view
     live_before = _live_qpos(app)
-    assert not view.reviewing and not tab.review.value
+    assert not view.reviewing and not tab.review.in_3d.value
     slider = page.locator(".mantine-Slider-root:visible").first
     box = slider.bounding_box()
     page.mouse.click(box["x"] + box["width"] * 0.3, box["y"] + box["height"] / 2)  # the user scrubs
-    wait_for(lambda: tab.frame.value > 0 and view.reviewing, what="the review to start")
-    frame = int(tab.frame.value)
+    wait_for(lambda: tab.review.frame.value > 0 and view.reviewing, what="the review to start")
+    frame = int(tab.review.frame.value)
     state = app.controller.recordings.frame(frame, images=False)
-    wait_for(lambda: np.allclose(tab._viewer.data.qpos, _qpos_of(app, state["state"])), what="the viewer copy")
+    wait_for(lambda: np.allclose(tab.review._viewer.data.qpos, _qpos_of(app, state["state"])), what="the viewer copy")
     shown = lambda: view.scene._last_body_xpos[0]  # noqa: E731 - what the server streams to the browsers
-    assert np.allclose(shown(), tab._viewer.data.xpos)
+    assert np.allclose(shown(), tab.review._viewer.data.xpos)
     live_xpos = app.controller.teleop.loop.call(lambda env: env.data.xpos.copy())
     assert np.abs(shown() - live_xpos).max() > 0.02, "the recorded robot and block, not the live ones"
     block = app.controller.env.model.body("block_red").id
     assert np.allclose(shown()[block], state["scene_obs"][8:11], atol=1e-6), "the red block where it was recorded"
     time.sleep(0.5)  # the sim kept stepping: its updates do not overwrite the review
-    assert np.allclose(shown(), tab._viewer.data.xpos)
+    assert np.allclose(shown(), tab.review._viewer.data.xpos)
     assert np.allclose(_live_qpos(app), live_before, atol=1e-3), "the live sim untouched"
 
     # Off: the live scene again.
@@ -191,30 +191,30 @@ def _qpos_of(app, state: np.ndarray) -> np.ndarray:
 def test_play_runs_at_the_recordings_rate_and_pause_stops(setup):
     app, page, _ = setup
     tab = app.recordings
-    tab.frame.value = 0
+    tab.review.frame.value = 0
     page.get_by_text("Show recording in 3D view").click()  # turned off above: the user's choice holds until now
     wait_for(lambda: app.view.reviewing, what="the review")
     page.get_by_role("button", name="Play").click()
-    wait_for(lambda: tab.playing, what="playback")
+    wait_for(lambda: tab.review.playing, what="playback")
     page.get_by_role("button", name="Pause").wait_for(timeout=5000)
-    first, started = int(tab.frame.value), time.perf_counter()
+    first, started = int(tab.review.frame.value), time.perf_counter()
     time.sleep(2.0)
-    rate = (int(tab.frame.value) - first) / (time.perf_counter() - started)
+    rate = (int(tab.review.frame.value) - first) / (time.perf_counter() - started)
     shown = app.view.scene._last_body_xpos[0].copy()
     assert 12 < rate < 16.5, f"{rate:.1f} frames/s"
-    frame = int(tab.frame.value)
-    wait_for(lambda: int(tab.frame.value) > frame + 3, what="more frames")
+    frame = int(tab.review.frame.value)
+    wait_for(lambda: int(tab.review.frame.value) > frame + 3, what="more frames")
     assert not np.allclose(app.view.scene._last_body_xpos[0], shown), "the 3D view follows the playback"
     _hotkey(page, "p")  # the hotkey pauses
-    wait_for(lambda: not tab.playing, what="the pause")
-    paused = int(tab.frame.value)
+    wait_for(lambda: not tab.review.playing, what="the pause")
+    paused = int(tab.review.frame.value)
     time.sleep(0.5)
-    assert int(tab.frame.value) == paused
+    assert int(tab.review.frame.value) == paused
     page.get_by_role("button", name="Play").wait_for(timeout=5000)
-    tab.frame.value = tab.frame.max - 3
-    tab.toggle_play(None)
-    wait_for(lambda: not tab.playing, what="playback to stop at the end")
-    assert tab.frame.value == tab.frame.max
+    tab.review.frame.value = tab.review.frame.max - 3
+    tab.review.toggle_play(None)
+    wait_for(lambda: not tab.review.playing, what="playback to stop at the end")
+    assert tab.review.frame.value == tab.review.frame.max
 
 
 def test_window_numbers_and_set_start_end_move_the_window(setup):
@@ -223,19 +223,19 @@ def test_window_numbers_and_set_start_end_move_the_window(setup):
     for label, value in (("Window end", "90"), ("Window start", "20")):
         _field(page, label).fill(value)
         _field(page, label).press("Enter")
-    wait_for(lambda: tab.window.value == (20, 90), what="the numbers to move the window")
-    tab.window.value = (30, 80)  # the slider moves the numbers
+    wait_for(lambda: tab.editor.window.value == (20, 90), what="the numbers to move the window")
+    tab.editor.window.value = (30, 80)  # the slider moves the numbers
     wait_for(lambda: _field(page, "Window start").input_value() == "30", what="the start number to follow")
-    assert tab.start_input.value == 30 and tab.end_input.value == 80
-    tab.frame.value = 100
+    assert tab.editor.start_input.value == 30 and tab.editor.end_input.value == 80
+    tab.review.frame.value = 100
     page.get_by_role("button", name="Set end").click()
-    wait_for(lambda: tab.window.value == (30, 100), what="set end")
-    tab.frame.value = 50
+    wait_for(lambda: tab.editor.window.value == (30, 100), what="set end")
+    tab.review.frame.value = 50
     _hotkey(page, "b")  # the hotkey for set start
-    wait_for(lambda: tab.window.value == (50, 100), what="set start by hotkey")
-    tab.frame.value = 102
+    wait_for(lambda: tab.editor.window.value == (50, 100), what="set start by hotkey")
+    tab.review.frame.value = 102
     _hotkey(page, "b")  # past the end: the end moves along
-    wait_for(lambda: tab.window.value == (102, 103), what="a start past the end")
+    wait_for(lambda: tab.editor.window.value == (102, 103), what="a start past the end")
 
 
 def test_a_contradictory_annotation_is_stored_only_when_confirmed(setup):
@@ -243,11 +243,11 @@ def test_a_contradictory_annotation_is_stored_only_when_confirmed(setup):
     tab, store = app.recordings, app.controller.store
     _, start, end = spans[0]  # the lift
     before = len(store.windows())
-    tab.window.value = (start, end)
+    tab.editor.window.value = (start, end)
     instruction = _field(page, "Instruction")
     instruction.fill("open the drawer")
     instruction.press("Enter")
-    wait_for(lambda: tab.text.value == "open the drawer", what="the text field")
+    wait_for(lambda: tab.editor.text.value == "open the drawer", what="the text field")
     page.get_by_role("button", name="Save annotation").click()
     page.get_by_text("Not saved yet").wait_for(timeout=20000)
     page.get_by_text("reads as open_drawer").wait_for(timeout=5000)
@@ -255,7 +255,7 @@ def test_a_contradictory_annotation_is_stored_only_when_confirmed(setup):
     page.get_by_role("button", name="Save anyway").click()
     wait_for(lambda: len(store.windows()) == before + 1, what="the confirmed annotation")
     assert store.windows()[-1].text == "open the drawer"
-    wait_for(lambda: not tab.save_anyway.visible, what="the warning to go")
+    wait_for(lambda: not tab.editor.save_anyway.visible, what="the warning to go")
     # The list's count follows without "Refresh list".
     _wait_label(page, f"{before + 1} ann")
 
@@ -267,7 +267,7 @@ def test_a_contradictory_annotation_is_stored_only_when_confirmed(setup):
     assert len(store.windows()) == before + 1
     instruction.fill("raise the red block")  # another text: the warning about the last one goes
     instruction.press("Enter")
-    wait_for(lambda: not tab.save_anyway.visible and not tab.warning.visible, what="the stale warning to go")
+    wait_for(lambda: not tab.editor.save_anyway.visible and not tab.editor.warning.visible, what="the stale warning to go")
 
 
 def test_the_tab_follows_writes_from_elsewhere_and_a_new_recording_starts_clean(setup):
@@ -277,20 +277,20 @@ def test_the_tab_follows_writes_from_elsewhere_and_a_new_recording_starts_clean(
     rec = app.controller.recordings.opened.recording_id
     _, start, end = spans[1]
     added = other.add(rec, start, end, "press the red button", source="human")
-    wait_for(lambda: any(f"#{added.id} " in o for o in tab.existing.options), timeout=10, what="the poll to see it")
+    wait_for(lambda: any(f"#{added.id} " in o for o in tab.editor.existing.options), timeout=10, what="the poll to see it")
     count = len(other.windows(rec))
     _wait_label(page, f"{count} ann")
 
     # Another recording: no text or suggestion carried over; its other scene version is said, not a crash.
     _field(page, "Instruction").fill("something for the last recording")
     _field(page, "Instruction").press("Enter")
-    wait_for(lambda: tab.text.value.startswith("something"), what="the text")
+    wait_for(lambda: tab.editor.text.value.startswith("something"), what="the text")
     _choose(page, "Recording", "a-old-scene")
     page.get_by_text("another scene version").first.wait_for(timeout=20000)
-    assert tab.text.value == "" and tab.suggestion.content == ""
-    assert not tab.review.value and not app.view.reviewing
+    assert tab.editor.text.value == "" and tab.editor.suggestion.content == ""
+    assert not tab.review.in_3d.value and not app.view.reviewing
     with Recording(app.controller.recordings.opened.path) as recording:
         assert len(recording) == 8
     _hotkey(page, "k")  # scrubbing it shows frames, no 3D scene
-    wait_for(lambda: tab.frame.value == 1, what="the next frame")
+    wait_for(lambda: tab.review.frame.value == 1, what="the next frame")
     assert not app.view.reviewing

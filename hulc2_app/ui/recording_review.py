@@ -38,10 +38,10 @@ class RecordingReview:
         server.gui.add_markdown(timeline.legend())
         self.play_button = server.gui.add_button("Play", disabled=True, hint=f"hotkey {PLAY_KEY}")
         self.play_button.on_click(lambda event: self.toggle_play(event.client))
-        self.review = server.gui.add_checkbox(
+        self.in_3d = server.gui.add_checkbox(
             "Show recording in 3D view", False,
             hint="the 3D view shows the recorded scene at this frame; off: the live scene. On when you scrub or play")
-        self.review.on_update(lambda event: self._review_changed(event.client))
+        self.in_3d.on_update(lambda event: self._review_changed(event.client))
         self._viewer = ViewerCopy(view.scene.mj_model)
         self._review_lock = threading.Lock()
         self._review_pending = False  # the first scrub or play of an opened recording turns the review on
@@ -63,7 +63,7 @@ class RecordingReview:
         self.marks = timeline.Marks(frames, tasks, closed)
         self._review_pending = self.controller.scene_problem is None
         if self.controller.scene_problem is not None:
-            self.review.value = False
+            self.in_3d.value = False
         self.frame.max = max(frames - 1, 1)
         self.frame.value = 0
         self.frame.disabled = self.play_button.disabled = False
@@ -98,13 +98,13 @@ class RecordingReview:
         self.static_image.image = static
         self.gripper_image.image = gripper
         self.draw_timeline()
-        if self.review.value:
+        if self.in_3d.value:
             self._show_recorded(frame)
 
     def _show_recorded(self, frame: dict) -> None:
         """The frame's recorded scene in the 3D view, restored in the viewer copy (never the live sim's data)."""
         with self._review_lock:
-            if not self.review.value:  # turned off meanwhile
+            if not self.in_3d.value:  # turned off meanwhile
                 return
             try:
                 data = self._viewer.restore(frame["state"])
@@ -115,23 +115,23 @@ class RecordingReview:
     def begin_review(self) -> None:
         if self._review_pending:
             self._review_pending = False
-            self.review.value = True
+            self.in_3d.value = True
 
     def show_live(self) -> None:
         """The live scene in the 3D view again (the review toggle off)."""
-        self.review.value = False
+        self.in_3d.value = False
 
     def _review_changed(self, client) -> None:
-        if self.review.value and self.controller.scene_problem is not None:
+        if self.in_3d.value and self.controller.scene_problem is not None:
             notify_error(client, UserError(self.controller.scene_problem))
-            self.review.value = False
+            self.in_3d.value = False
             return
-        if self.review.value and self.controller.recording_open:
+        if self.in_3d.value and self.controller.recording_open:
             try:
                 self._show_recorded(self.controller.frame(self.index, images=False))
             except Hulc2Error as exc:
                 notify_error(client, exc)
-        elif not self.review.value:
+        elif not self.in_3d.value:
             with self._review_lock:
                 self.view.show_live()
 
