@@ -4,6 +4,8 @@ per subtask get its verdict until the plan is done."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from helpers import wait_for
 from helpers.browser import served_app, shot
@@ -40,6 +42,9 @@ def test_plan_an_abstract_instruction_edit_nothing_and_run_it(app, browser, tmp_
     page.get_by_role("tab", name="Agent").click()
     page.get_by_text("the scripted skills").first.wait_for(timeout=30000)
 
+    # nothing runs and nothing is planned yet: neither Stop nor Run plan can be pressed
+    assert page.get_by_role("button", name="Stop", exact=True).is_disabled()
+    assert page.get_by_role("button", name="Run plan", exact=True).is_disabled()
     field = _field(page, "Instruction", "input")
     field.fill("turn off all the lights")
     field.press("Enter")
@@ -49,6 +54,11 @@ def test_plan_an_abstract_instruction_edit_nothing_and_run_it(app, browser, tmp_
     wait_for(lambda: box.input_value() == "push_button('red')\npush_button('green')", timeout=30, what="the plan's calls")
     page.get_by_text("turn off the green light").first.wait_for(timeout=10000)  # the subtask under its call
     page.get_by_text("turn_off_red_light").first.wait_for(timeout=10000)
+    # what the instruction asks and holds already is said, also once the plan box's calls were checked again
+    wait_for(lambda: "the blue light is off already" in app.agent.plan_steps.content, what="the skipped goal")
+    time.sleep(1.0)
+    assert "the blue light is off already" in app.agent.plan_steps.content
+    page.get_by_text("the blue light is off already").first.wait_for(timeout=10000)
 
     page.get_by_role("button", name="Run plan", exact=True).click()
     page.get_by_text("done: every subtask succeeded").first.wait_for(timeout=60000)

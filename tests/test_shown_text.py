@@ -168,15 +168,15 @@ def test_a_crafted_recording_opened_in_the_recordings_tab_is_shown_as_text(app, 
     tab = app.recordings
     tab.refresh(None)
     assert tab.controller.recording_open and tab.controller.opened.recording_id == hostile, "opened at start"
-    for handle in (tab.summary, tab.warning):
+    for handle in (tab.summary, tab.editor.warning):
         assert_inert(handle._markdown)
     assert "onerror=alert\\(1\\)&gt;" in tab.summary._markdown
     one_line = hostile.replace("\n", " ")  # the store refuses a line break in a text
     app.controller.store.add(hostile, 0, 30, one_line, task=one_line)
-    tab.text.value = "open the drawer"
-    tab._save(None)  # overlaps the hostile window with another text: a warning first
-    assert tab.warning.visible and "onerror=alert\\(1\\)&gt;" in tab.warning.content
-    assert_inert(tab.warning._markdown)
+    tab.editor.text.value = "open the drawer"
+    tab.editor._save(None)  # overlaps the hostile window with another text: a warning first
+    assert tab.editor.warning.visible and "onerror=alert\\(1\\)&gt;" in tab.editor.warning.content
+    assert_inert(tab.editor.warning._markdown)
     app.train.refresh_data()
     for handle in (app.train.data, app.train.data_panel, app.train.table):
         assert_inert(handle._markdown)

@@ -11,6 +11,7 @@ thread, so the sim keeps its 15 Hz.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 
@@ -166,8 +167,9 @@ class AgentTab:
         self.record = server.gui.add_checkbox("Record this run", initial_value=False)
         run = server.gui.add_button("Run", color="green")
         run.on_click(lambda event: self._run(event.client))
-        stop = server.gui.add_button("Stop", color="red")
-        stop.on_click(lambda event: self.controller.stop())
+        # Stop only while something runs or loads; the refresh below keeps it so
+        self.stop_button = server.gui.add_button("Stop", color="red", disabled=True)
+        self.stop_button.on_click(lambda event: self.controller.stop())
         # what a run shows, right under its buttons: where the eye is while the agent acts
         self.status = server.gui.add_markdown("")
         self.image = server.gui.add_image(controller.loop.obs["rgb_static"], label="affordance on the static camera")
@@ -189,8 +191,9 @@ class AgentTab:
             self.plan_box.on_update(lambda event: self._later(self._check_plan, None))
             self.plan_steps = server.gui.add_markdown("")
             self.loop_fields = {item: add_form_field(server, item) for item in form_items(LoopConfig)}
-            run_plan = server.gui.add_button("Run plan", color="green")
-            run_plan.on_click(lambda event: self._later(self._run_plan, event.client))
+            # Run plan only with calls in the box (the check of the box keeps it so)
+            self.run_plan_button = server.gui.add_button("Run plan", color="green", disabled=True)
+            self.run_plan_button.on_click(lambda event: self._later(self._run_plan, event.client))
         self.marker = server.scene.add_icosphere("/agent/prediction", radius=0.015, color=PREDICTION_COLOR,
                                                  visible=False)
         self.target_marker = server.scene.add_icosphere("/agent/target", radius=0.008, color=TARGET_COLOR,
@@ -283,11 +286,16 @@ class AgentTab:
 
     def _check_plan(self, client) -> None:
         text = self.plan_box.value
-        if self.controller.planned is None or not text.strip():
+        self.run_plan_button.disabled = self.controller.planned is None or not text.strip()
+        if self.run_plan_button.disabled:
             self.plan_steps.content = ""
             return
         try:
-            shown = plan_steps_table(self.controller.check_plan(text))
+            checked = self.controller.check_plan(text)
+            planned = self.controller.planned.plan
+            if text.strip() == plan_text(planned).strip():  # the planner's calls: say what it left out as holding
+                checked = dataclasses.replace(checked, skipped=[*planned.skipped, *checked.skipped])
+            shown = plan_steps_table(checked)
         except Hulc2Error as exc:
             shown = f"{dot(ORANGE)} {markdown_text(exc)}"
         if text == self.plan_box.value:  # not typed on since
@@ -332,6 +340,9 @@ class AgentTab:
         self._show("chain", self.chain, chain_table(status["chain"]))
         self._show("plan", self.plan, plan_table(status["plan"]))
         running = status["running"]
+        idle = not (running or status["loading"])
+        if self.stop_button.disabled != idle:
+            self.stop_button.disabled = idle
         if running or self._was_running:
             self._draw(self._rgb if self._rgb is not None else self.controller.loop.obs["rgb_static"])
         self._was_running = running
