@@ -188,3 +188,16 @@ def test_an_error_quoting_a_run_folder_is_shown_as_text(app, hostile):
     tab.text.value = hostile  # a text edit predicts quietly: the error goes in the result line
     assert "Cannot predict" in tab.result._markdown
     assert_inert(tab.result._markdown)
+
+
+def test_predict_says_it_is_predicting_and_the_button_waits(app, monkeypatch):
+    tab, seen = app.affordance, {}
+
+    def predicting(texts, frame):
+        seen.update(line=tab.result.content, disabled=tab.predict_button.disabled)
+        raise UserError("no model here")
+
+    monkeypatch.setattr(app.controller, "predict_affordances", predicting)
+    tab._predict(None, quiet=True)
+    assert seen["line"].startswith("Predicting ...") and seen["disabled"] is True
+    assert not tab.predict_button.disabled and "Cannot predict" in tab.result.content

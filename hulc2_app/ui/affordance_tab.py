@@ -81,8 +81,8 @@ class AffordanceTab:
         self.compare = server.gui.add_text("Compare with", initial_value="",
                                            hint="a second instruction on the same frame, shown beside the first")
         self.compare.on_update(lambda event: self._predict(event.client, quiet=True))
-        predict = server.gui.add_button("Predict", color="blue")
-        predict.on_click(lambda event: self._predict(event.client))
+        self.predict_button = server.gui.add_button("Predict", color="blue")
+        self.predict_button.on_click(lambda event: self._predict(event.client))
         self.follow = server.gui.add_checkbox("Follow the live camera (2 Hz)", initial_value=False)
         self.follow.on_update(lambda event: self._follow_changed())
         self.overlay = server.gui.add_checkbox("Heatmap over the image", initial_value=True,
@@ -116,15 +116,23 @@ class AffordanceTab:
         return frame
 
     def _predict(self, client, quiet: bool = False) -> None:
-        """quiet: a text edit, not a button press; problems show in the result line, not as pop-ups."""
+        """quiet: a text edit, not a button press; problems show in the result line, not as pop-ups. While it
+        predicts the line says so and the button waits (the first prediction loads the model and the sentence
+        encoder: seconds to a minute on a CPU)."""
+        shown = self.result.content
+        self.result.content = "Predicting ... (the first prediction loads the model and the sentence encoder)"
+        self.predict_button.disabled = True
         try:
             views = self.controller.predict_affordances(self._texts(), self._frame())
         except Hulc2Error as exc:
             if quiet:
                 self.result.content = f"**Cannot predict:** {markdown_text(exc)}"
             else:
+                self.result.content = shown
                 notify_error(client, exc)
             return
+        finally:
+            self.predict_button.disabled = False
         self.show(*views)
 
     def show(self, *views: AffordanceView) -> None:
