@@ -1,3 +1,4 @@
+import io
 import json
 import os
 import subprocess
@@ -216,6 +217,16 @@ def test_validation_runs_every_few_steps_and_within_the_budget(tmp_path):
     budget = TrainConfig(epochs=25, batch_size=8, model=TINY, minutes=1e-4)
     best = train(data, embeddings, tmp_path / "budget", budget, "toy", log=open(os.devnull, "w"))
     assert best["epoch"] == 1 and (tmp_path / "budget" / "model.pt").exists(), "validated before stopping"
+
+    # a budget that ends inside an epoch cuts it short there (validated), not after the whole epoch
+    data = _toy_data(32)
+    inside = TrainConfig(epochs=1, batch_size=1, model=TINY, minutes=1e-4)  # 32 steps an epoch
+    log = io.StringIO()
+    best = train(data, embeddings, tmp_path / "inside", inside, "toy", log=log)
+    events = [json.loads(line) for line in log.getvalue().splitlines()]
+    steps = [e["step"] for e in events if e["event"] == "step"]
+    assert steps == [1] and best["step"] == 1, "stopped at the first step past the budget"
+    assert [e["text"] for e in events if e["event"] == "phase"] == ["validating"], "the validation is said"
 
 
 def test_validation_leaves_the_model_in_the_mode_it_came_in():

@@ -36,6 +36,7 @@ from hulc2_app.ui.plan_run import backend_text
 from hulc2_app.ui.recordings import contradictions
 from hulc2_app.ui.recordings_tab import summary_text
 from hulc2_app.ui.train_tab import data_job_text, folders_text, runs_markdown, training_text
+from hulc2_app.untrusted import markdown_text
 
 DEMO_AFFORDANCE = Path(__file__).parents[1] / "models" / "demo-affordance"
 
@@ -111,6 +112,13 @@ def test_the_train_tabs_lines_show_jobs_and_folders_as_text(hostile):
     job = mock.Mock(kind=MODEL_KINDS["policy"], state="failed", progress=0.5, evals=[], error=hostile)
     job.name = hostile
     assert_inert(training_text(job))
+    # a running job says what it does between steps (the child's phase line: its words as text)
+    running = mock.Mock(kind=MODEL_KINDS["affordance"], state="running", progress=0.0, evals=[], error=None,
+                        phase="rendering the arm-away frames (40%)")
+    running.name = "run"
+    assert training_text(running).endswith("· " + markdown_text("rendering the arm-away frames (40%)"))
+    running.phase = hostile
+    assert_inert(training_text(running))
     assert_inert(folders_text(Path(hostile), 3, Path(hostile)))
 
 

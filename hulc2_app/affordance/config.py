@@ -81,7 +81,7 @@ class TrainConfig:
                           form=FormField("Epochs", low=1, high=1000, step=1))
     # the form starts at a budget (30 minutes) so a run started with one click cannot hold the cores all day;
     # the command line's default runs every epoch
-    minutes: float | None = setting(None, "wall-clock budget: no epoch starts that would end past it",
+    minutes: float | None = setting(None, "wall-clock budget: training validates and stops when it is spent",
                                     flag="minutes", low=0, low_open=True, optional=True,
                                     form=FormField("Minutes (0: no limit)", low=0.0, step=1.0, initial=30.0,
                                                    none_shown_as=0.0))

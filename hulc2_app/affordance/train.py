@@ -186,7 +186,8 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
           language_model: str, log=sys.stdout, runtime: Runtime | None = None, init: str | Path | None = None
           ) -> dict:
     """Train, validating every eval_every_steps (at epoch ends); the model with the best selection_score
-    is kept. With a minutes budget no epoch starts that would end, validated, past it. `runtime` is this
+    is kept. With a minutes budget no epoch starts that would end, validated, past it, and one that would is cut
+    short at the budget (validated, then the run ends). `runtime` is this
     process's device and place under torchrun (training/distributed.py); by default one process on
     config.device. `init`: a run to start from (start_model). Returns the kept evaluation (empty on ranks
     other than 0, which do not validate)."""
@@ -221,7 +222,9 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
             epoch_started = time.perf_counter()
             order = runtime.shared(rng.permutation(len(data.train)))
             losses = []
+            over = False
             for b in range(steps_per_epoch):
+                step_started = time.perf_counter()
                 index = order[b * config.batch_size:(b + 1) * config.batch_size][runtime.rows()]
                 set_lr(optimiser, config.lr, config.lr_floor, budget.progress(step))
                 texts, swap = _choose_swaps([_pick(data.train.paraphrases[i], rng) for i in index],
@@ -236,10 +239,14 @@ def train(data: AffordanceData, embeddings: dict[str, np.ndarray], out: str | Pa
                 step += 1
                 events.step(step, total, epoch, budget.progress(step), budget.elapsed_s, loss=loss,
                             heatmap_loss=heat, depth_loss=depth_loss)
+                # a minutes budget that ends inside this epoch: validate what was learnt and stop there
+                if config.minutes is not None and validations.would_overrun(runtime, time.perf_counter() - step_started):
+                    over = True
+                    break
             epoch_s = time.perf_counter() - epoch_started
             since_eval += steps_per_epoch
             # stop when another epoch and its validation would end past the budget, validating first
-            over = validations.would_overrun(runtime, epoch_s)
+            over = over or validations.would_overrun(runtime, epoch_s)
             if not (since_eval >= eval_interval or epoch == config.epochs or over):
                 continue
             since_eval = 0

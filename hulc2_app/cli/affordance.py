@@ -10,12 +10,16 @@ import time
 from hulc2_app.affordance.config import AffordanceConfig, TrainConfig, training_config
 from hulc2_app.cli.common import AddCommand, UsageError, open_env, open_store, say
 from hulc2_app.config import DATA, FOLDERS
+from hulc2_app.training.events import EventLog
 from hulc2_app.training.settings import ConfigError, add_arguments, on_command_line, values_from
+
+SILENT = EventLog(None)  # where no one reads the phases (evaluation, a run without --json)
 
 
 def _affordance_data(recordings: str, size: int, val_fraction: float, data_fraction: float, seed: int,
-                     horizon: int = DATA.label_horizon):
-    """Labels extracted from the annotated recordings, split and cached at the model's image size."""
+                     horizon: int = DATA.label_horizon, events: EventLog = SILENT):
+    """Labels extracted from the annotated recordings, split and cached at the model's image size (each stage a
+    phase line for the Train tab)."""
     from hulc2_app.affordance.dataset import load_data
     from hulc2_app.annotate.auto import scan
     from hulc2_app.annotate.labels import extract_all
@@ -24,9 +28,11 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
         raise UsageError(f"no recordings folder at {recordings}")
     store = open_store(recordings)
     skipped = scan(recordings, store)[1]
+    events.phase("extracting the labels")
     labels = extract_all(recordings, store, horizon)
     for entry in skipped + labels.skipped:  # one bad file does not stop training on the others
         say(f"skipped {entry}", file=sys.stderr)
+    events.phase("caching the labelled frames")
     try:
         data = load_data(labels, store, FOLDERS.cache_root(recordings), size,
                          val_fraction=val_fraction, data_fraction=data_fraction, seed=seed)
@@ -35,8 +41,9 @@ def _affordance_data(recordings: str, size: int, val_fraction: float, data_fract
     return data, store
 
 
-def _arm_away(data, store, recordings: str, seed: int, quiet: bool):
-    """The training samples' arm-away renders (made now unless kept from an earlier run), with a progress bar."""
+def _arm_away(data, store, recordings: str, seed: int, quiet: bool, events: EventLog = SILENT):
+    """The training samples' arm-away renders (made now unless kept from an earlier run), with a progress bar and
+    a phase line every 2% of them."""
     from tqdm import tqdm
 
     from hulc2_app.affordance.arm_away import build_arm_away
@@ -47,6 +54,8 @@ def _arm_away(data, store, recordings: str, seed: int, quiet: bool):
         def progress(done: int, total: int) -> None:
             bar.total = total
             bar.update(done - bar.n)
+            if done == 1 or done == total or done % max(1, total // 50) == 0:
+                events.phase("rendering the arm-away frames", done / total)
 
         return build_arm_away(data.recording_ids, paths, t.recording, t.frame, t.world, data.image_size,
                               FOLDERS.cache_root(recordings), seed, progress)
@@ -70,11 +79,14 @@ def _train(args: argparse.Namespace) -> dict | None:
     # under torchrun every process runs this; without it, one process on config.device
     out = args.out or os.path.join(FOLDERS.models, f"affordance-{time.strftime('%Y%m%d-%H%M%S')}")
     with training_runtime(config.device) as runtime:
+        events = EventLog(sys.stderr if args.json and runtime.is_main else None)  # what the Train tab reads
         with runtime.main_first():  # rank 0 extracts the labels and builds the caches, the others read them
             data, store = _affordance_data(args.recordings, config.model.image_size, config.val_fraction,
-                                           config.data_fraction, config.seed, config.label_horizon)
+                                           config.data_fraction, config.seed, config.label_horizon, events)
             if config.arm_away > 0:
-                data.arm_away = _arm_away(data, store, args.recordings, config.seed, args.quiet or not runtime.is_main)
+                data.arm_away = _arm_away(data, store, args.recordings, config.seed, args.quiet or not runtime.is_main,
+                                          events)
+        events.phase("embedding the instructions")
         texts = texts_to_embed(data)
         embeddings = dict(zip(texts, SentenceEncoder(DEFAULT_MODEL).encode(texts), strict=True))
         best = train(data, embeddings, out, config, DEFAULT_MODEL, log=sys.stderr if args.json else sys.stdout,

@@ -1,4 +1,6 @@
-"""The progress lines of a training run: one JSON object a line, `{"event": "step" | "eval", ...}`.
+"""The progress lines of a training run: one JSON object a line, `{"event": "step" | "eval" | "phase", ...}`.
+A phase says what the run is doing between steps (extracting labels, rendering, validating), so a progress bar
+is never silent for minutes.
 
 `train <model> --json` prints them on stderr; the Train tab's job runner reads them back from the child
 process with parse_event, and any other line is log text. One writer and one reader, so the two ends
@@ -10,7 +12,7 @@ from __future__ import annotations
 import json
 from typing import TextIO
 
-STEP, EVAL = "step", "eval"
+STEP, EVAL, PHASE = "step", "eval", "phase"
 
 
 class EventLog:
@@ -28,6 +30,10 @@ class EventLog:
         """After a validation pass: its metrics (epoch, train_loss, elapsed_s and the model's errors)."""
         self._write({"event": EVAL, **metrics})
 
+    def phase(self, text: str, done: float | None = None) -> None:
+        """What the run does now besides steps ("rendering the arm-away frames"), and how far (0..1) if known."""
+        self._write({"event": PHASE, "text": text, "done": done})
+
     def _write(self, event: dict) -> None:
         if self.stream is not None:
             print(json.dumps(event), file=self.stream, flush=True)
@@ -39,4 +45,4 @@ def parse_event(line: str) -> dict | None:
         event = json.loads(line)
     except json.JSONDecodeError:
         return None
-    return event if isinstance(event, dict) and event.get("event") in (STEP, EVAL) else None
+    return event if isinstance(event, dict) and event.get("event") in (STEP, EVAL, PHASE) else None

@@ -48,6 +48,7 @@ class Validations:
         far, and, when given, score(those) as the figure to keep the weights by."""
         if self.run is None:
             return
+        self.events.phase("validating")
         started = time.perf_counter()
         metrics = {**progress, **validate(), "elapsed_s": self.budget.elapsed_s}
         self.last_s = time.perf_counter() - started

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hulc2_app.model_kinds import MODEL_KINDS
-from hulc2_app.training.events import EVAL, STEP, parse_event
+from hulc2_app.training.events import EVAL, PHASE, STEP, parse_event
 from hulc2_app.training.settings import ConfigError, to_argv
 
 NICENESS = 10  # the sim loop and the browser stay smooth while training runs
@@ -63,6 +63,7 @@ class TrainingJob:
         self.name = Path(options.out).name
         self.state = "running"
         self.progress = 0.0
+        self.phase: str | None = "starting"  # what the child does between steps (preparing, validating)
         self.losses: list[tuple[int, float]] = []
         self.evals: list[dict] = []
         self.log: collections.deque[str] = collections.deque(maxlen=200)
@@ -118,7 +119,12 @@ class TrainingJob:
             if line.strip():
                 self.log.append(line)
             return
-        if event["event"] == STEP:
+        if event["event"] == PHASE:
+            done = event.get("done")
+            self.phase = str(event.get("text", "")) + (f" ({100 * done:.0f}%)" if isinstance(done, int | float) else "")
+            self._changed()
+        elif event["event"] == STEP:
+            self.phase = None
             self.losses.append((event["step"], event["loss"]))
             if len(self.losses) > MAX_LOSS_POINTS:
                 self.losses = self.losses[::2]
@@ -126,6 +132,7 @@ class TrainingJob:
             if event["step"] % 10 == 0:
                 self._changed()
         elif event["event"] == EVAL:
+            self.phase = None
             self.evals.append(event)
             self.log.append(self.kind.describe(event))
             self._changed()

@@ -152,6 +152,8 @@ def training_text(job: TrainingJob) -> str:
     name was typed and the error is the child's output: as text)."""
     kind = job.kind
     line = f"**{STATES[job.state]}** {kind.name} {code(job.name)} · {100 * job.progress:.0f}%"
+    if job.state == "running" and job.phase:
+        line += f" · {markdown_text(job.phase)}"
     if job.evals:
         last = job.evals[-1]
         line += f" · {kind.at(last)}: " + ", ".join(m.show(last) for m in kind.metrics)
