@@ -24,7 +24,7 @@ from hulc2_app.planning.llm import LLMConfig, LLMError, LLMPlanner
 from hulc2_app.planning.parser import PlanParseError, parse_plan
 from hulc2_app.planning.plan import Plan
 from hulc2_app.tasks.symbolic import symbolic_from_layout
-from hulc2_app.ui.plan_run import plan_text
+from hulc2_app.ui.plan_run import Planned, plan_text
 
 KEY = "sk-hostile-secret-0123456789"
 PLAN = "open_drawer()\n" + STOP
@@ -234,11 +234,12 @@ class _SlowController:
         self.asked.append(instruction)
         assert self.answer.wait(10), "the test never let the planner answer"
         calls = [SkillCall("push_button", ("red" if len(self.asked) == 1 else "green",))]
-        self.planned = Plan(instruction, backend, "", calls, [])
-        return self.planned
+        plan = Plan(instruction, backend, "", calls, [])
+        self.planned = Planned(instruction, backend, None, plan)  # what the real controller keeps
+        return plan
 
     def check_plan(self, text: str) -> Plan:
-        return self.planned
+        return self.planned.plan
 
 
 @pytest.mark.filterwarnings("ignore:Queued a GuiUpdateMessage")  # the tab's threads may draw after the server stopped
@@ -268,7 +269,7 @@ def test_plan_it_makes_one_plan_at_a_time_and_shows_the_latest(monkeypatch):
         assert controller.asked == [tab.text.value] and tab.plan_box.value == "push_button('red')"
         press()  # once the first is shown, a new press plans again
         wait_for(lambda: tab.plan_box.value == "push_button('green')", timeout=5, what="the second plan")
-        assert len(controller.asked) == 2 and tab.plan_box.value == plan_text(controller.planned)
+        assert len(controller.asked) == 2 and tab.plan_box.value == plan_text(controller.planned.plan)
     finally:
         controller.answer.set()
         tab.close()
