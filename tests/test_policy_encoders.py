@@ -144,3 +144,12 @@ def test_a_policy_finds_its_encoders_from_any_folder(tmp_path, monkeypatch):
     assert encoder_folder("nowhere/gone", run) == Path("nowhere/gone")  # loading it then says it is missing
     encoders = FeatureEncoders.for_policy(read_config(run), run)
     assert encoders is not None and encoders.dim("static") > 0
+
+
+def test_a_minutes_budget_stops_the_gripper_encoder_before_it_would_overrun(cached, tmp_path):
+    _, cache, _ = cached
+    config = GripperTrainConfig(steps=400, minutes=1e-4, batch_size=8, eval_every_steps=100, val_fraction=0.25,
+                                device="cpu")
+    best = train_gripper_encoder([cache], tmp_path / "short", config, log=None)
+    history = read_history(tmp_path / "short" / "metrics.jsonl")
+    assert [h["step"] for h in history] == [1] and best["step"] == 1, "validated once, at the budget"

@@ -10,6 +10,7 @@ docs/experiments.md has the probes that chose it over random weights and the aff
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -161,6 +162,7 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
     losses = []
     try:
         for step in range(1, config.steps + 1):
+            step_started = time.perf_counter()
             model.train()
             set_lr(optimiser, config.lr, config.lr_floor, budget.progress(step - 1))
             which = rng.choice(len(caches), size=config.batch_size, p=weights_per_recording)
@@ -173,7 +175,8 @@ def train_gripper_encoder(caches: Sequence[CachedRecording], out: str | Path,
             loss.backward()
             optimiser.step()
             losses.append(float(loss.detach()))
-            done = step == config.steps or budget.progress(step) >= 1.0
+            # as the other trainers: stop before another step and a validation would end past the budget
+            done = step == config.steps or budget.would_overrun(time.perf_counter() - step_started + validations.last_s)
             events.step(step, config.steps, 1, budget.progress(step), budget.elapsed_s, loss=losses[-1])
             if step % config.eval_every_steps == 0 or done:
                 validations({"step": step, "train_loss": float(np.mean(losses))},
