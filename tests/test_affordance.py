@@ -370,3 +370,8 @@ def test_a_run_can_start_from_another_and_keep_its_encoder_frozen(tmp_path):
     wider = replace(frozen, model=replace(frozen.model, width=16))
     with pytest.raises(ConfigError, match="same image size and width"):
         train(data, embeddings, tmp_path / "fourth", wider, "toy", log=quiet, init=tmp_path / "first")
+    # nor does --init pass silently when none of the run's encoder fits (another width)
+    unfitting = replace(TINY, width=16)
+    with pytest.raises(ConfigError, match="no weight of .*image encoder fits this model"):
+        train(data, embeddings, tmp_path / "fifth", TrainConfig(epochs=1, batch_size=8, model=unfitting), "toy",
+              log=quiet, init=tmp_path / "first")

@@ -170,10 +170,16 @@ def selection_score(metrics: dict, config: TrainConfig) -> float:
 
 def start_model(config: TrainConfig, init: str | Path | None = None) -> AffordanceNet:
     """A new model, started from the run `init`'s weights where its names and shapes fit (a new depth head
-    starts fresh); ConfigError when a frozen encoder would not come whole from an --init run."""
+    starts fresh); ConfigError when none of the run's image encoder fits, or a frozen encoder would not come whole from it."""
     seed_everything(config.seed)
     model = AffordanceNet(config.model)
     fresh = load_initial_weights(model, init) if init is not None else None
+    # --init is for starting from a run's image encoder: one that fits nowhere (another image size or width) is a
+    # mistake, not a run to start fresh from (a BatchNorm's step count fits any width: only sized weights count)
+    sized = [k for k, v in model.state_dict().items() if k.startswith("encoder.") and v.ndim > 0]
+    if fresh is not None and set(sized) <= set(fresh):
+        raise ConfigError(f"no weight of {init}'s image encoder fits this model (another image size or width): choose "
+                          "a run of the same image size and width, or train without --init")
     if config.image_encoder == "frozen":
         if fresh is None or any(k.startswith("encoder.") for k in fresh):
             raise ConfigError("a frozen image encoder needs --init: a run of the same image size and width to take "
