@@ -69,6 +69,8 @@ AGENT_KINDS: dict[str, AgentKind] = {kind.name: kind for kind in (
     AgentKind("approach", "the model-based approach alone", ("affordance",),
               lambda env, seed, loaded: ApproachAgent(env, loaded.predictor, loaded.config)),
 )}
+
+
 def kinds_help() -> str:
     """Every kind and its line, for a command's --agent help."""
     return "; ".join(f"{kind.name}: {kind.help}" for kind in AGENT_KINDS.values())

@@ -85,11 +85,9 @@ def _checkpoint(kind: str, what: str, chosen: str | None, models: str) -> str | 
         return None
     if chosen:
         return chosen
-    if what == "affordance":
-        from hulc2_app.affordance.runs import active_run as active
-    else:
-        from hulc2_app.policy.runs import active_policy as active
-    run = active(models)
+    from hulc2_app.model_kinds import MODEL_KINDS  # torch: only when a checkpoint is looked up
+
+    run = MODEL_KINDS[what].runs.active(models)
     if run is None:
         raise UsageError(f"the {kind} agent needs a {what} model and {models} has no usable one; train one "
                          f"(`train {what}`) or name one with --{what}")

@@ -39,9 +39,9 @@ def _gripper_encoder(chosen: str | None, models: str) -> str:
     the usable one with the lowest validation loss)."""
     if chosen:
         return chosen
-    from hulc2_app.policy.gripper_encoder import GRIPPER_RUNS
+    from hulc2_app.model_kinds import MODEL_KINDS
 
-    run = GRIPPER_RUNS.active(models)
+    run = MODEL_KINDS["gripper_encoder"].runs.active(models)
     if run is None:
         raise UsageError(f"no usable gripper-camera encoder in {models}; train one with `train gripper-encoder` or "
                          "name one with --gripper-encoder")

@@ -38,7 +38,7 @@ from hulc2_app.training.run_folder import WEIGHTS, Run
 from hulc2_app.ui.errors import UserError
 from hulc2_app.ui.judge import Judgement, TaskJudge
 from hulc2_app.ui.models import ModelsController
-from hulc2_app.ui.plan_run import Planned, PlanRun, parse_edited
+from hulc2_app.ui.plan_run import Planned, PlanRun
 from hulc2_app.ui.teleop import TeleopController
 from hulc2_app.wording import plural
 
@@ -276,7 +276,7 @@ class AgentController:
 
     def check_plan(self, text: str) -> Plan:
         """The plan box's calls grounded in the scene now, as they would run; PlanError quoting the line."""
-        return parse_edited(self._planned().instruction, text, self.loop.call(observe))
+        return self._planned().checked(text, self.loop.call(observe))
 
     def run_plan(self, text: str, record: bool = False, config: LoopConfig | None = None) -> Plan:
         """Carry out the plan box's calls (the latest plan, maybe edited) in closed loop with the chosen agent,

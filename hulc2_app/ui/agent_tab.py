@@ -11,7 +11,6 @@ thread, so the sim keeps its 15 Hz.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import threading
 
@@ -291,11 +290,7 @@ class AgentTab:
             self.plan_steps.content = ""
             return
         try:
-            checked = self.controller.check_plan(text)
-            planned = self.controller.planned.plan
-            if text.strip() == plan_text(planned).strip():  # the planner's calls: say what it left out as holding
-                checked = dataclasses.replace(checked, skipped=[*planned.skipped, *checked.skipped])
-            shown = plan_steps_table(checked)
+            shown = plan_steps_table(self.controller.check_plan(text))
         except Hulc2Error as exc:
             shown = f"{dot(ORANGE)} {markdown_text(exc)}"
         if text == self.plan_box.value:  # not typed on since

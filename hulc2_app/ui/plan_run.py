@@ -56,11 +56,6 @@ def edited_plan(instruction: str, calls: list[SkillCall], state: SymbolicState) 
     return Plan(instruction, EDITED, state_line(state), list(calls), steps, skipped, goals=tuple(calls))
 
 
-def parse_edited(instruction: str, text: str, state: SymbolicState) -> Plan:
-    """A plan the user wrote or edited, parsed against the whitelist and grounded; errors quote the line."""
-    return edited_plan(instruction, parse_plan(text), state)
-
-
 class EditedPlanner:
     """Replans an edited plan from its own calls: from the failed subtask's call on, grounded again in the
     state now (calls whose effect holds by then are skipped). It cannot tell what the instruction asked
@@ -97,11 +92,22 @@ class Planned:
         planner = make_planner(backend)
         return cls(instruction, backend, planner, planner.plan(instruction, state))
 
+    def _own(self, calls: list[SkillCall]) -> bool:
+        """Whether these are the planner's calls, unedited."""
+        return [c.code for c in calls] == [c.code for c in self.plan.calls]
+
+    def checked(self, text: str, state: SymbolicState) -> Plan:
+        """The plan box's calls grounded in the state now, as they would run; while they are the planner's own,
+        what it left out because it holds already is said too. PlanError quoting a bad line."""
+        calls = parse_plan(text)
+        plan = edited_plan(self.instruction, calls, state)
+        return replace(plan, skipped=[*self.plan.skipped, *plan.skipped]) if self._own(calls) else plan
+
     def execution(self, text: str, state: SymbolicState, config) -> PlanExecution:
         """The closed loop for the plan box's text: the planner's own plan while its calls are unchanged (its
         replans then follow the instruction), else the edited calls grounded in the state now."""
         calls = parse_plan(text)
-        if [c.code for c in calls] == [c.code for c in self.plan.calls]:
+        if self._own(calls):
             return PlanExecution(self.planner, self.instruction, state, config, plan=self.plan)
         return PlanExecution(EditedPlanner(calls), self.instruction, state, config,
                              plan=edited_plan(self.instruction, calls, state))
